@@ -1,0 +1,115 @@
+"""The circles the cone tip traces: seeded per-trajectory radii and centres, and desired paths.
+
+Horizontal circles are ``[x0 + r cos t, y0 + r sin t, z0]``, vertical ones (in the y-z
+plane) ``[a, y0 + r cos t, z0 + r sin t]``, t in [0, 2 pi). Where a circle point lies
+more than ``press_depth`` below the surface, it is raised vertically to exactly
+``press_depth`` below it (measured along the normal): the desired path runs a few
+millimetres under the surface wherever it should touch, so the controller presses the
+cone onto the plane with a bounded force instead of driving it centimetres deep.
+Vertical raising keeps the horizontal circle's projection onto the floor a circle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from pgnn.data.plane import Plane
+from pgnn.errors import ConfigError
+
+ORIENTATIONS = ("horizontal", "vertical")
+
+
+@dataclasses.dataclass(frozen=True)
+class Circle:
+    """One trajectory's circle.
+
+    Attributes:
+        index: trajectory index within the environment.
+        radius: metres.
+        centre: (3,) world position of the circle centre, metres.
+        orientation: "horizontal" (x-y plane) or "vertical" (y-z plane).
+    """
+
+    index: int
+    radius: float
+    centre: np.ndarray
+    orientation: str
+
+    def points(self, theta: np.ndarray) -> np.ndarray:
+        """(len(theta), 3) nominal circle points at angles ``theta`` (radians)."""
+        c, s = np.cos(theta), np.sin(theta)
+        zero = np.zeros_like(theta)
+        if self.orientation == "horizontal":
+            offsets = np.stack([c, s, zero], axis=1)
+        else:
+            offsets = np.stack([zero, c, s], axis=1)
+        return self.centre + self.radius * offsets
+
+
+def validate_circle_config(circle_cfg, n_trajectories: int, period_s: float) -> None:
+    """Raise ConfigError for values no circle can be made from."""
+    if circle_cfg.orientation not in ORIENTATIONS:
+        raise ConfigError(f"env.circle.orientation={circle_cfg.orientation!r}; allowed: {list(ORIENTATIONS)}")
+    radii = list(circle_cfg.radii)
+    if not radii:
+        raise ConfigError("env.circle.radii is empty; give at least one radius in metres")
+    for r in radii:
+        if not isinstance(r, (int, float)) or isinstance(r, bool) or not r > 0:
+            raise ConfigError(f"env.circle.radii contains {r!r}; every radius must be a number > 0 (metres)")
+    if isinstance(n_trajectories, bool) or not isinstance(n_trajectories, int) or n_trajectories < 1:
+        raise ConfigError(f"env.n_trajectories={n_trajectories!r}; must be an integer >= 1")
+    if isinstance(period_s, bool) or not isinstance(period_s, (int, float)) or not period_s > 0:
+        raise ConfigError(f"env.period_s={period_s!r}; must be a number > 0 (seconds per circle)")
+    if circle_cfg.waypoints < 3:
+        raise ConfigError(f"env.circle.waypoints={circle_cfg.waypoints!r}; must be >= 3")
+    if not circle_cfg.press_depth >= 0:
+        raise ConfigError(f"env.circle.press_depth={circle_cfg.press_depth!r}; must be >= 0 (metres)")
+    if len(circle_cfg.centre) != 3 or len(circle_cfg.offset_range) != 3:
+        raise ConfigError("env.circle.centre and env.circle.offset_range must have 3 values (x, y, z)")
+    if any(o < 0 for o in circle_cfg.offset_range):
+        raise ConfigError(f"env.circle.offset_range={list(circle_cfg.offset_range)}; values must be >= 0")
+
+
+def sample_circles(circle_cfg, *, plane: Plane, n_trajectories: int, seed: int) -> list[Circle]:
+    """The environment's circles: radii cycle through the set, centres get seeded uniform offsets.
+
+    The nominal centre is given relative to the plane's surface centre (world axes), so
+    moving or tilting the plane carries the circles with it.
+    """
+    rng = np.random.default_rng(seed)
+    radii = list(circle_cfg.radii)
+    base = plane.surface_centre + np.asarray(circle_cfg.centre, dtype=float)
+    spread = np.asarray(circle_cfg.offset_range, dtype=float)
+    offsets = rng.uniform(-1.0, 1.0, size=(n_trajectories, 3)) * spread
+    return [
+        Circle(
+            index=i, radius=float(radii[i % len(radii)]), centre=base + offsets[i], orientation=circle_cfg.orientation
+        )
+        for i in range(n_trajectories)
+    ]
+
+
+def desired_tip_path(circle: Circle, *, plane: Plane, waypoints: int, press_depth: float) -> np.ndarray:
+    """(waypoints, 3) desired tip positions, clamped to at most ``press_depth`` under the surface.
+
+    Raises:
+        ConfigError: a point that should touch the plane lies outside its face.
+    """
+    theta = np.linspace(0.0, 2.0 * np.pi, waypoints, endpoint=False)
+    points = circle.points(theta)
+    depth = plane.signed_distance(points)
+    below = depth < -press_depth
+    # Raise vertically by dz so that the normal distance becomes -press_depth: dz * n_z = -press_depth - depth.
+    points[below, 2] += (-press_depth - depth[below]) / plane.normal[2]
+    touching = plane.signed_distance(points) < 0
+    off = touching & ~plane.on_face(points)
+    if off.any():
+        k = int(np.flatnonzero(off)[0])
+        raise ConfigError(
+            f"trajectory {circle.index}: waypoint {k} at {np.round(points[k], 4).tolist()} should touch the plane "
+            f"but lies outside its face (plane centre {plane.centre.tolist()}, size {plane.size.tolist()}); "
+            "move env.plane.pos or env.circle.centre, or shrink the radii/offsets"
+        )
+    return points

@@ -1,0 +1,261 @@
+"""Generated datasets on disk: one directory per environment and generation-config hash.
+
+``<data_dir>/<env>-<hash>/`` holds ``data.npz`` (the ``SAMPLE_FIELDS`` arrays),
+``meta.json`` (config, versions, per-trajectory statistics, checksum of data.npz),
+``scene.xml`` and ``preview.png``. A directory is only ever created by renaming a
+finished temporary directory into place, under a per-dataset file lock, so a killed or
+concurrent generation never leaves something a later run would read as complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import hashlib
+import json
+import os
+import pathlib
+import shutil
+import sys
+import time
+import uuid
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+
+import mujoco
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from pgnn.data.circles import Circle, sample_circles, validate_circle_config
+from pgnn.data.preview import render_preview
+from pgnn.data.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, step_counts
+from pgnn.data.scene import Scene, build_scene
+from pgnn.errors import ConfigError
+
+FORMAT_VERSION = 1  # bump when the meaning or layout of the stored arrays changes
+DATA_FILE = "data.npz"
+META_FILE = "meta.json"
+SCENE_FILE = "scene.xml"
+PREVIEW_FILE = "preview.png"
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """A loaded dataset: arrays keyed as ``SAMPLE_FIELDS``, its directory, metadata and config hash."""
+
+    arrays: dict[str, np.ndarray]
+    path: pathlib.Path
+    meta: dict
+    hash: str
+
+
+def resolve_data_dir(data_dir: str | os.PathLike | None) -> pathlib.Path:
+    """The dataset root: the given path, else ``$PGNN_DATA_DIR``, else ``outputs/datasets`` (absolute)."""
+    chosen = data_dir or os.environ.get("PGNN_DATA_DIR") or "outputs/datasets"
+    return pathlib.Path(chosen).expanduser().resolve()
+
+
+def config_hash(env_cfg: DictConfig) -> str:
+    """Hash of everything that determines the data: the env config and the software that simulates it."""
+    import mujoco_menagerie
+
+    robot = mujoco_menagerie.get(env_cfg.robot.menagerie_name)
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "env": OmegaConf.to_container(env_cfg, resolve=True),
+        "mujoco": mujoco.__version__,
+        "menagerie_model": robot.oid,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def dataset_dir(env_cfg: DictConfig, data_dir: str | os.PathLike | None = None) -> pathlib.Path:
+    """Where the dataset for ``env_cfg`` lives (whether or not it exists yet)."""
+    return resolve_data_dir(data_dir) / f"{env_cfg.name}-{config_hash(env_cfg)}"
+
+
+def load_dataset(env_cfg: DictConfig, *, data_dir: str | os.PathLike | None = None, workers: int = 1) -> Dataset:
+    """The dataset for ``env_cfg``: read from the cache, or generated (and cached) when missing or corrupt.
+
+    Args:
+        env_cfg: the composed ``env`` config node.
+        data_dir: dataset root; defaults to ``$PGNN_DATA_DIR`` or ``outputs/datasets``.
+        workers: processes used to simulate trajectories (results do not depend on it).
+    """
+    validate_env_config(env_cfg, workers=workers)
+    target = dataset_dir(env_cfg, data_dir)
+    cached = _read_if_valid(target)
+    if cached is not None:
+        return cached
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with _lock(target):
+        cached = _read_if_valid(target)  # another process may have finished it while we waited
+        if cached is not None:
+            return cached
+        _discard(target)
+        _remove_stale_temporaries(target)
+        _generate_into(target, env_cfg, workers)
+    dataset = _read_if_valid(target)
+    if dataset is None:
+        raise RuntimeError(f"{target} failed its checksum right after generation")
+    return dataset
+
+
+def validate_env_config(env_cfg: DictConfig, *, workers: int = 1) -> None:
+    """Raise ConfigError for generation settings that cannot work, before any simulation."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers={workers!r}; must be an integer >= 1")
+    validate_circle_config(env_cfg.circle, env_cfg.n_trajectories, env_cfg.period_s)
+    step_counts(env_cfg.sim, float(env_cfg.period_s))
+
+
+def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> None:
+    started = time.perf_counter()
+    scene = build_scene(env_cfg)
+    circles = sample_circles(
+        env_cfg.circle, plane=scene.plane, n_trajectories=int(env_cfg.n_trajectories), seed=int(env_cfg.seed)
+    )
+    # Plan every circle first: an unreachable target fails in seconds, before any simulation.
+    plans = [plan_joint_path(scene, c, env_cfg) for c in circles]
+    results = _simulate_all(scene, env_cfg, circles, plans, workers)
+    arrays = {k: np.concatenate([r[0][k] for r in results]) for k in SAMPLE_FIELDS}
+    stats = [r[1] for r in results]
+
+    staging = target.parent / f".tmp-{target.name}-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        np.savez(staging / DATA_FILE, **arrays)
+        (staging / SCENE_FILE).write_text(scene.to_xml())
+        preview = render_preview(scene, arrays, staging / PREVIEW_FILE)
+        meta = _metadata(env_cfg, target, circles, stats, arrays, workers, time.perf_counter() - started, preview)
+        meta["data_sha256"] = _sha256(staging / DATA_FILE)
+        _write_json(staging / META_FILE, meta)
+        os.replace(staging, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _simulate_all(scene: Scene, env_cfg, circles: list[Circle], plans, workers: int) -> list:
+    progress = tqdm(total=len(circles), desc=f"generating {env_cfg.name}", unit="traj", file=sys.stderr)
+    results: list = [None] * len(circles)
+    with progress:
+        if workers == 1:
+            for i, (circle, plan) in enumerate(zip(circles, plans, strict=True)):
+                results[i] = rollout(scene, circle, env_cfg, q_waypoints=plan[0], q_start=plan[1])
+                progress.update()
+            return results
+        container = OmegaConf.to_container(env_cfg, resolve=True)
+        # spawn, not fork: the caller may already hold torch or OpenGL state that forking would copy.
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(container,)
+        ) as pool:
+            futures = {
+                pool.submit(_worker_rollout, circle, plan): i
+                for i, (circle, plan) in enumerate(zip(circles, plans, strict=True))
+            }
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                progress.update()
+    return results
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(env_container: dict) -> None:
+    env_cfg = OmegaConf.create(env_container)
+    _WORKER["env_cfg"] = env_cfg
+    _WORKER["scene"] = build_scene(env_cfg)
+
+
+def _worker_rollout(circle: Circle, plan):
+    return rollout(_WORKER["scene"], circle, _WORKER["env_cfg"], q_waypoints=plan[0], q_start=plan[1])
+
+
+def _metadata(env_cfg, target, circles, stats, arrays, workers, seconds, preview) -> dict:
+    import mujoco_menagerie
+
+    robot = mujoco_menagerie.get(env_cfg.robot.menagerie_name)
+    per_traj = [
+        {"index": c.index, "radius": c.radius, "centre": c.centre.round(6).tolist(), **s}
+        for c, s in zip(circles, stats, strict=True)
+    ]
+    return {
+        "format_version": FORMAT_VERSION,
+        "env": env_cfg.name,
+        "hash": target.name.rsplit("-", 1)[1],
+        "config": OmegaConf.to_container(env_cfg, resolve=True),
+        "versions": {
+            "mujoco": mujoco.__version__,
+            "mujoco_menagerie": mujoco_menagerie.__version__,
+            "menagerie_commit": mujoco_menagerie.commit(),
+            "menagerie_model_oid": robot.oid,
+            "menagerie_root": os.environ.get("MENAGERIE_ROOT"),
+            "numpy": np.__version__,
+        },
+        "n_trajectories": len(circles),
+        "n_samples": len(arrays["t"]),
+        "keys": {k: list(arrays[k].shape[1:]) for k in SAMPLE_FIELDS},
+        "contact_fraction": float(np.mean(arrays["phi"])),
+        "trajectories": per_traj,
+        "generation": {"workers": workers, "seconds": round(seconds, 3), "preview": preview},
+    }
+
+
+def _read_if_valid(target: pathlib.Path) -> Dataset | None:
+    meta_path, data_path = target / META_FILE, target / DATA_FILE
+    if not meta_path.is_file():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+        if not data_path.is_file() or _sha256(data_path) != meta.get("data_sha256"):
+            raise ValueError("data.npz does not match the checksum in meta.json")
+        with np.load(data_path) as npz:
+            arrays = {k: npz[k] for k in SAMPLE_FIELDS}
+    except (ValueError, KeyError, OSError, EOFError) as err:
+        warnings.warn(f"cached dataset {target} is corrupt ({err}); regenerating it", stacklevel=3)
+        return None
+    return Dataset(arrays=arrays, path=target, meta=meta, hash=meta["hash"])
+
+
+def _discard(target: pathlib.Path) -> None:
+    """Remove a corrupt dataset directory (renamed first, so no reader sees it half-deleted)."""
+    if target.exists():
+        trash = target.parent / f".trash-{target.name}-{uuid.uuid4().hex[:8]}"
+        os.replace(target, trash)
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def _remove_stale_temporaries(target: pathlib.Path) -> None:
+    # Only called under the dataset's lock: any temporary directory for it belongs to a dead process.
+    for stale in target.parent.glob(f".tmp-{target.name}-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _lock(target: pathlib.Path):
+    locks = target.parent / ".locks"
+    locks.mkdir(exist_ok=True)
+    with open(locks / f"{target.name}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _sha256(path: pathlib.Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _write_json(path: pathlib.Path, obj: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)

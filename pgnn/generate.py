@@ -1,0 +1,39 @@
+"""Generate (or reuse) one environment's dataset: ``python -m pgnn.generate env=flat_horizontal``.
+
+The dataset directory is printed as the last line of stdout.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from pgnn.data import load_dataset
+from pgnn.errors import ConfigError, MenagerieUnavailable
+
+
+def generate(cfg: DictConfig):
+    """Load or generate the dataset of ``cfg.env``; returns the ``Dataset``."""
+    return load_dataset(cfg.env, data_dir=cfg.paths.data_dir, workers=cfg.workers)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="generate")
+def main(cfg: DictConfig) -> None:
+    try:
+        dataset = generate(cfg)
+    except (ConfigError, MenagerieUnavailable) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    meta = dataset.meta
+    print(
+        f"{meta['env']}: {meta['n_trajectories']} trajectories, {meta['n_samples']} samples, "
+        f"contact fraction {meta['contact_fraction']:.3f}",
+        file=sys.stderr,
+    )
+    print(dataset.path)
+
+
+if __name__ == "__main__":
+    main()
