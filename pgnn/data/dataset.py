@@ -128,7 +128,7 @@ def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> N
     staging.mkdir()
     try:
         np.savez(staging / DATA_FILE, **arrays)
-        (staging / SCENE_FILE).write_text(scene.to_xml())
+        (staging / SCENE_FILE).write_text(scene.xml)
         preview = render_preview(scene, arrays, staging / PREVIEW_FILE)
         meta = _metadata(env_cfg, target, circles, stats, arrays, workers, time.perf_counter() - started, preview)
         meta["data_sha256"] = _sha256(staging / DATA_FILE)

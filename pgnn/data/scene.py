@@ -35,9 +35,13 @@ _TIP_BIT = 2  # collision bit shared only by the tip sphere and the plane
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """A compiled scene and the ids and geometry the controller and recorder need."""
+    """A compiled scene and the ids and geometry the controller and recorder need.
 
-    spec: mujoco.MjSpec
+    ``xml`` is the scene as MJCF (mesh paths absolute, loadable with
+    ``MjModel.from_xml_path``); ``model`` is compiled from exactly that text.
+    """
+
+    xml: str
     model: mujoco.MjModel
     plane: Plane
     home_qpos: np.ndarray
@@ -46,10 +50,6 @@ class Scene:
     tip_geom: int
     plane_geom: int
     cone_body: int
-
-    def to_xml(self) -> str:
-        """The compiled scene as MJCF (mesh paths absolute, loadable with ``MjModel.from_xml_path``)."""
-        return self.spec.to_xml()
 
 
 def menagerie_spec(name: str, entry: str) -> tuple[mujoco.MjSpec, pathlib.Path]:
@@ -106,11 +106,15 @@ def build_scene(cfg) -> Scene:
     _set_options(spec, cfg.sim)
 
     try:
-        model = spec.compile()
+        spec.compile()
     except ValueError as err:  # MuJoCo reports compile errors as ValueError
         raise ConfigError(f"the scene does not compile with this env config: {err}") from err
+    # Simulate the model as written to MJCF (which rounds some numbers), so that scene.xml
+    # reproduces the recorded dynamics exactly.
+    xml = spec.to_xml()
+    model = mujoco.MjModel.from_xml_string(xml)
     return Scene(
-        spec=spec,
+        xml=xml,
         model=model,
         plane=plane,
         home_qpos=home,

@@ -1,0 +1,215 @@
+"""LightningDataModule of a scenario: which environments it trains on and which it tests on.
+
+Everything lives in memory as tensors on the training device; a batch is a slice of a
+once-per-epoch shuffled copy, so there is no per-sample Python collation.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+
+import lightning.pytorch as L
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch import Tensor
+
+from pgnn.data.dataset import Dataset, load_dataset
+from pgnn.data.splits import Split, split_trajectories
+from pgnn.errors import ConfigError
+from pgnn.modules.normaliser import Normaliser
+
+INPUT_FIELDS = ("q", "qd", "tau", "u", "phi")  # network input, in this order: 3n + 4 = 25 columns
+TARGET_FIELD = "qdd"
+PENALTY_FIELDS = ("phi", "u", "jc", "jdot_qd")  # carried in every batch for L_IMP (physical units)
+EVAL_FIELDS = ("traj", "t", "env")  # carried in validation/test batches for per-trajectory metrics
+
+
+class TensorBatches:
+    """Iterable of dict batches sliced from in-memory tensors that share their first dimension.
+
+    With ``shuffle`` the rows are permuted once per epoch by a generator seeded from
+    ``(seed, epoch)``, so the order is reproducible and survives resuming. Lightning calls
+    ``set_epoch`` on ``.sampler`` at every epoch start (the PyTorch sampler protocol), hence
+    ``sampler`` is this object.
+
+    Args:
+        tensors: Name -> (N, ...) tensor.
+        batch_size: Rows per batch; the last batch may be smaller.
+        shuffle: Permute rows each epoch.
+        seed: Base seed of the permutation.
+    """
+
+    def __init__(self, tensors: Mapping[str, Tensor], *, batch_size: int, shuffle: bool, seed: int = 0) -> None:
+        sizes = {v.shape[0] for v in tensors.values()}
+        if len(sizes) != 1:
+            raise ValueError(f"tensors differ in length: { {k: v.shape[0] for k, v in tensors.items()} }")
+        self.tensors = dict(tensors)
+        self.n = sizes.pop()
+        self.batch_size = int(batch_size)
+        self.shuffle = shuffle
+        self.seed = int(seed)
+        self.epoch = 0
+        self.sampler = self
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return math.ceil(self.n / self.batch_size)
+
+    def __iter__(self) -> Iterator[dict[str, Tensor]]:
+        data = self.tensors
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            perm = torch.randperm(self.n, generator=g)
+            device = next(iter(data.values())).device
+            perm = perm.to(device)
+            data = {k: v.index_select(0, perm) for k, v in data.items()}
+        for start in range(0, self.n, self.batch_size):
+            yield {k: v[start : start + self.batch_size] for k, v in data.items()}
+
+
+class ContactDataModule(L.LightningDataModule):
+    """Train/validation data from ``train`` environments and test data from ``test`` environments.
+
+    Args:
+        envs: Environment name -> composed ``env`` config node (``scenario.envs``).
+        train: Names of the environments trained and validated on (their non-test trajectories).
+        test: Names of the environments tested on (their test trajectories).
+        data_dir: Dataset cache root (``paths.data_dir``).
+        workers: Processes for generating a missing dataset.
+        batch_size: Training batch size (paper: 16).
+        eval_batch_size: Validation/test batch size (affects speed only).
+        split_seed: Data seed for the trajectory split; independent of the training seed.
+        test_fraction: Share of each environment's trajectories held out for testing.
+        val_fraction: Share of the remaining trajectories used for validation.
+        shuffle_seed: Seed of the per-epoch shuffling (the training seed).
+    """
+
+    def __init__(
+        self,
+        *,
+        envs: Mapping[str, DictConfig],
+        train: Sequence[str],
+        test: Sequence[str],
+        data_dir: str | os.PathLike | None = None,
+        workers: int = 1,
+        batch_size: int = 16,
+        eval_batch_size: int = 8192,
+        split_seed: int = 0,
+        test_fraction: float = 0.1,
+        val_fraction: float = 0.2,
+        shuffle_seed: int = 0,
+    ) -> None:
+        super().__init__()
+        for key, value in (("data.batch_size", batch_size), ("data.eval_batch_size", eval_batch_size)):
+            if int(value) != value or value < 1:
+                raise ConfigError(f"{key} = {value} is invalid: must be an integer >= 1")
+        if workers is None or int(workers) < 1:
+            raise ConfigError(f"workers = {workers} is invalid: must be an integer >= 1")
+        if not train or not test:
+            raise ConfigError(f"scenario.train = {list(train)}, scenario.test = {list(test)}: both must be non-empty")
+        for name in [*train, *test]:
+            if name not in envs:
+                raise ConfigError(
+                    f"scenario names env {name!r}, which is not in scenario.envs; allowed: {sorted(envs)}"
+                )
+        self.envs = dict(envs)
+        self.train_envs = list(train)
+        self.test_envs = list(test)
+        self.data_dir = data_dir
+        self.workers = int(workers)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size)
+        self.shuffle_seed = int(shuffle_seed)
+        self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
+        # Split before loading anything, so a bad split is reported before data generation or training.
+        self.splits: dict[str, Split] = {}
+        for name in self.env_names:
+            need = (("train", "val") if name in self.train_envs else ()) + (("test",) if name in self.test_envs else ())
+            self.splits[name] = split_trajectories(
+                int(self.envs[name].n_trajectories),
+                test_fraction=test_fraction,
+                val_fraction=val_fraction,
+                seed=split_seed,
+                name=f"env {name}",
+                need=need,
+            )
+        self.datasets: dict[str, Dataset] = {}
+        self.parts: dict[str, dict[str, Tensor]] = {}
+        self.normaliser: Normaliser | None = None
+
+    @property
+    def hashes(self) -> dict[str, str]:
+        """Environment name -> dataset config hash (after ``setup``)."""
+        return {name: ds.hash for name, ds in self.datasets.items()}
+
+    def prepare_data(self) -> None:
+        for name in self.env_names:
+            load_dataset(self.envs[name], data_dir=self.data_dir, workers=self.workers)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.parts:  # idempotent: train.py sets up early to hand the statistics to the module
+            return
+        for name in self.env_names:
+            self.datasets[name] = load_dataset(self.envs[name], data_dir=self.data_dir, workers=self.workers)
+        raw = {
+            "train": [self._rows(name, self.splits[name].train) for name in self.train_envs],
+            "val": [self._rows(name, self.splits[name].val) for name in self.train_envs],
+            "test": [self._rows(name, self.splits[name].test) for name in self.test_envs],
+        }
+        raw = {part: {k: np.concatenate([r[k] for r in rows]) for k in rows[0]} for part, rows in raw.items()}
+        x_train = torch.from_numpy(raw["train"]["x"])
+        y_train = torch.from_numpy(raw["train"]["y"])
+        self.normaliser = Normaliser(x_train.shape[1], y_train.shape[1]).fit(x_train, y_train)
+        for part, arrays in raw.items():
+            tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
+            tensors["x"] = self.normaliser.normalise_x(tensors["x"])
+            tensors["y"] = self.normaliser.normalise_y(tensors["y"])
+            keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ())
+            self.parts[part] = {
+                k: v.to(torch.long if k in ("traj", "env") else torch.float32) for k, v in tensors.items() if k in keep
+            }
+
+    def _rows(self, name: str, trajectories: np.ndarray) -> dict[str, np.ndarray]:
+        a = self.datasets[name].arrays
+        traj = a["traj"].astype(np.int64)
+        n_stored = int(traj.max()) + 1 if traj.size else 0
+        if n_stored != int(self.envs[name].n_trajectories):
+            raise ConfigError(
+                f"env {name}: dataset has {n_stored} trajectories, config says n_trajectories = "
+                f"{self.envs[name].n_trajectories}"
+            )
+        mask = np.isin(traj, trajectories)
+        rows = {
+            "x": np.concatenate([a[f][mask].reshape(mask.sum(), -1) for f in INPUT_FIELDS], axis=1),
+            "y": a[TARGET_FIELD][mask],
+            **{f: a[f][mask] for f in PENALTY_FIELDS},
+            "t": a["t"][mask],
+            "env": np.full(int(mask.sum()), self.env_names.index(name), dtype=np.int64),
+        }
+        # Globally unique trajectory ids: env index * 10^6 + trajectory index.
+        rows["traj"] = self.env_names.index(name) * 1_000_000 + traj[mask]
+        return rows
+
+    def _device(self) -> torch.device:
+        trainer = getattr(self, "trainer", None)
+        return trainer.strategy.root_device if trainer is not None else torch.device("cpu")
+
+    def _batches(self, part: str, *, batch_size: int, shuffle: bool) -> TensorBatches:
+        self.setup()
+        device = self._device()
+        tensors = {k: v.to(device) for k, v in self.parts[part].items()}
+        return TensorBatches(tensors, batch_size=batch_size, shuffle=shuffle, seed=self.shuffle_seed)
+
+    def train_dataloader(self) -> TensorBatches:
+        return self._batches("train", batch_size=self.batch_size, shuffle=True)
+
+    def val_dataloader(self) -> TensorBatches:
+        return self._batches("val", batch_size=self.eval_batch_size, shuffle=False)
+
+    def test_dataloader(self) -> TensorBatches:
+        return self._batches("test", batch_size=self.eval_batch_size, shuffle=False)

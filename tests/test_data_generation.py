@@ -1,0 +1,259 @@
+"""Generated data: contact physics, labels, tracking, determinism, caching and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import REPO, compose_generate
+from pgnn.data import dataset_dir, load_dataset
+from pgnn.data.circles import sample_circles
+from pgnn.data.plane import Plane
+from pgnn.data.rollout import SAMPLE_FIELDS
+from pgnn.errors import ConfigError, IKError
+
+N_TRAJ = 6  # default 10 s circles; enough trajectories to cover every radius
+
+
+def _env(name: str, *overrides: str):
+    return compose_generate(f"env={name}", f"env.n_trajectories={N_TRAJ}", *overrides).env
+
+
+@pytest.fixture(scope="module")
+def datasets(data_root):
+    return {
+        name: load_dataset(_env(name), data_dir=data_root)
+        for name in ("flat_horizontal", "incline_horizontal", "flat_vertical")
+    }
+
+
+def _per_trajectory(ds, key="phi"):
+    return [ds.arrays[key][ds.arrays["traj"] == i] for i in range(N_TRAJ)]
+
+
+def _switches(phi: np.ndarray) -> int:
+    return int(np.count_nonzero(np.diff(phi > 0.5)))
+
+
+def test_npz_has_exactly_the_documented_keys_and_shapes(datasets):
+    ds = datasets["flat_horizontal"]
+    assert set(ds.arrays) == set(SAMPLE_FIELDS)
+    n = N_TRAJ * 1000
+    for key, shape in SAMPLE_FIELDS.items():
+        assert ds.arrays[key].shape == (n, *shape), key
+    assert ds.arrays["t"][:3] == pytest.approx([0.0, 0.01, 0.02])
+    assert ds.meta["n_samples"] == n and len(ds.meta["trajectories"]) == N_TRAJ
+
+
+# Contact persistence bound: a trajectory may enter and leave contact a few times (the
+# flat one starts a hair above the surface), never chatter.
+@pytest.mark.parametrize(
+    ("env", "low", "high", "max_switches"),
+    [("flat_horizontal", 0.9, 1.0, 2), ("flat_vertical", 0.3, 0.7, 4), ("incline_horizontal", 0.2, 0.8, 4)],
+)
+def test_contact_fraction_and_persistence_per_trajectory(datasets, env, low, high, max_switches):
+    for i, phi in enumerate(_per_trajectory(datasets[env])):
+        fraction = phi.mean()
+        if env == "flat_horizontal":
+            assert fraction > low, (i, fraction)
+        else:
+            assert low < fraction < high, (i, fraction)
+        assert _switches(phi) <= max_switches, (i, _switches(phi))
+
+
+@pytest.mark.parametrize("env", ["flat_horizontal", "incline_horizontal", "flat_vertical"])
+def test_contact_normal_is_the_plane_normal_and_free_samples_are_zero(datasets, env):
+    ds = datasets[env]
+    normal = Plane.from_config(_env(env).plane).normal
+    contact = ds.arrays["phi"] > 0.5
+    assert np.abs(ds.arrays["u"][contact] - normal).max() < 1e-6
+    assert np.abs(np.linalg.norm(ds.arrays["jc"][contact], axis=(1, 2))).min() > 0.1
+    for key in ("u", "jc", "jdot_qd"):
+        assert not ds.arrays[key][~contact].any(), key
+    # in contact the tip is at (or microscopically inside) the surface
+    assert np.all(ds.arrays["tip_dist"][contact] <= 0.0)
+    assert ds.arrays["tip_dist"][contact].min() > -0.001
+
+
+@pytest.mark.parametrize("env", ["flat_horizontal", "incline_horizontal"])
+def test_qdd_label_equals_fresh_forward_dynamics_on_scene_xml(datasets, env):
+    ds = datasets[env]
+    model = mujoco.MjModel.from_xml_path(str(ds.path / "scene.xml"))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(1)
+    contact = np.flatnonzero(ds.arrays["phi"] > 0.5)
+    free = np.flatnonzero(ds.arrays["phi"] < 0.5)
+    picks = np.concatenate([rng.choice(contact, 20), rng.choice(free, 20) if len(free) else []]).astype(int)
+    for j in picks:
+        data.qpos[:] = ds.arrays["q"][j]
+        data.qvel[:] = ds.arrays["qd"][j]
+        data.ctrl[:] = ds.arrays["tau"][j]
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.qacc, ds.arrays["qdd"][j], rtol=0, atol=1e-9)
+        assert (data.ncon > 0) == (ds.arrays["phi"][j] > 0.5)
+
+
+def test_recorded_torque_is_within_the_motor_limits(datasets):
+    limits = np.array([87, 87, 87, 87, 12, 12, 12])
+    for ds in datasets.values():
+        assert np.all(np.abs(ds.arrays["tau"]) <= limits + 1e-12)
+
+
+# Free-motion tracking bound: the tip stays within 3 mm RMS of the nominal circle.
+FREE_RMS_BOUND_MM = 3.0
+
+
+@pytest.mark.parametrize("env", ["flat_vertical", "incline_horizontal"])
+def test_free_motion_tip_tracks_the_circle(datasets, env):
+    ds, cfg = datasets[env], _env(env)
+    plane = Plane.from_config(cfg.plane)
+    circles = sample_circles(cfg.circle, plane=plane, n_trajectories=N_TRAJ, seed=cfg.seed)
+    for circle in circles:
+        rows = ds.arrays["traj"] == circle.index
+        free = rows & (ds.arrays["phi"] < 0.5) & (ds.arrays["tip_dist"] > 0.002)
+        theta = 2 * np.pi * ds.arrays["t"][free] / cfg.period_s
+        error_mm = np.linalg.norm(ds.arrays["tip_pos"][free] - circle.points(theta), axis=1) * 1e3
+        assert np.sqrt(np.mean(error_mm**2)) < FREE_RMS_BOUND_MM, circle.index
+
+
+def test_meta_records_config_versions_and_per_trajectory_statistics(datasets):
+    ds = datasets["incline_horizontal"]
+    meta = json.loads((ds.path / "meta.json").read_text())
+    assert meta["config"]["plane"]["incline_deg"] == 45.0
+    assert meta["versions"]["mujoco"] == mujoco.__version__
+    assert meta["versions"]["mujoco_menagerie"]
+    first = meta["trajectories"][0]
+    phi0 = _per_trajectory(ds)[0]
+    assert first["contact_fraction"] == pytest.approx(phi0.mean())
+    assert 0.0 <= first["torque_saturation_fraction"] <= 1.0
+    assert ds.path.name == f"incline_horizontal-{meta['hash']}"
+
+
+def test_preview_png_when_an_opengl_backend_exists(datasets):
+    ds = datasets["flat_horizontal"]
+    preview = ds.path / "preview.png"
+    assert ds.meta["generation"]["preview"] == preview.exists()
+    if preview.exists():
+        assert preview.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+TINY = ("env.n_trajectories=3", "env.period_s=1")
+
+
+def test_same_config_gives_bit_identical_arrays_for_any_worker_count(tmp_path):
+    env = compose_generate(*TINY).env
+    one = load_dataset(env, data_dir=tmp_path / "a", workers=1)
+    again = load_dataset(env, data_dir=tmp_path / "b", workers=1)
+    two = load_dataset(env, data_dir=tmp_path / "c", workers=2)
+    for key in SAMPLE_FIELDS:
+        assert np.array_equal(one.arrays[key], again.arrays[key]), key
+        assert np.array_equal(one.arrays[key], two.arrays[key]), key
+
+
+def test_cache_is_reused_and_invalidated_by_any_generation_setting(tmp_path, monkeypatch):
+    env = compose_generate(*TINY).env
+    first = load_dataset(env, data_dir=tmp_path)
+
+    import pgnn.data.dataset as dataset_module
+
+    def fail(*args, **kwargs):
+        raise AssertionError("regenerated although the cache was valid")
+
+    monkeypatch.setattr(dataset_module, "_generate_into", fail)
+    reused = load_dataset(env, data_dir=tmp_path)
+    assert reused.path == first.path
+    monkeypatch.undo()
+
+    for override in ("env.plane.solref=[0.03,1.0]", "env.controller.kp=150", "env.seed=1", "env.period_s=2"):
+        changed = compose_generate(*TINY, override).env
+        assert dataset_dir(changed, tmp_path) != first.path, override
+
+
+def test_truncated_data_npz_is_detected_and_regenerated(tmp_path):
+    env = compose_generate(*TINY).env
+    good = load_dataset(env, data_dir=tmp_path)
+    expected = {k: v.copy() for k, v in good.arrays.items()}
+    npz = good.path / "data.npz"
+    npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    with pytest.warns(UserWarning, match="corrupt"):
+        again = load_dataset(env, data_dir=tmp_path)
+    for key in SAMPLE_FIELDS:
+        assert np.array_equal(again.arrays[key], expected[key])
+
+
+def test_data_dir_defaults_to_pgnn_data_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("PGNN_DATA_DIR", str(tmp_path / "from-env"))
+    cfg = compose_generate(*TINY)
+    assert pathlib.Path(cfg.paths.data_dir) == tmp_path / "from-env"
+    assert dataset_dir(cfg.env, None).parent == tmp_path / "from-env"
+
+
+def _leaves_nothing(root: pathlib.Path) -> bool:
+    return not root.exists() or not [p for p in root.iterdir() if not p.name.startswith(".locks")]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("env.circle.radii=[0.05,-0.01]", r"env.circle.radii contains -0.01"),
+        ("env.circle.radii=[]", r"env.circle.radii is empty"),
+        ("env.period_s=0", r"env.period_s=0"),
+        ("env.period_s=-1", r"env.period_s=-1"),
+        ("env.n_trajectories=0", r"env.n_trajectories=0"),
+        ("env.circle.orientation=diagonal", r"orientation='diagonal'"),
+        ("env.sim.integrator=leapfrog", r"env.sim.integrator='leapfrog'"),
+    ],
+)
+def test_bad_generation_settings_fail_clearly_and_cache_nothing(tmp_path, override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_dataset(compose_generate(*TINY, override).env, data_dir=tmp_path)
+    assert _leaves_nothing(tmp_path)
+
+
+def test_unreachable_circle_names_trajectory_and_target_and_caches_nothing(tmp_path):
+    # the plane slid 0.45 m further out: the circles stay on it but leave the arm's reach
+    env = compose_generate(*TINY, "env.plane.pos=[1.0,0.115,0.28]", "env.circle.centre=[0.2,0.0,-0.003]").env
+    with pytest.raises(IKError, match=r"trajectory 0 .*IK failed at waypoint \d+, target \[") as err:
+        load_dataset(env, data_dir=tmp_path)
+    assert "cannot reach" in str(err.value)
+    assert _leaves_nothing(tmp_path)
+
+
+def _run_generate(*args: str, cwd: pathlib.Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pgnn.generate", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=300,
+    )
+
+
+def test_cli_prints_the_dataset_directory_last(tmp_path):
+    done = _run_generate("env=flat_vertical", *TINY, f"paths.data_dir={tmp_path}", "workers=2", cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    last = pathlib.Path(done.stdout.strip().splitlines()[-1])
+    assert last.parent == tmp_path and last.name.startswith("flat_vertical-")
+    assert (last / "meta.json").is_file()
+
+
+def test_cli_unknown_env_lists_the_choices(tmp_path):
+    done = _run_generate("env=flat_diagonal", f"paths.data_dir={tmp_path}", cwd=REPO)
+    assert done.returncode != 0
+    for choice in ("flat_horizontal", "incline_horizontal", "flat_vertical"):
+        assert choice in done.stderr
+    assert _leaves_nothing(tmp_path)
+
+
+def test_cli_bad_value_is_one_line_not_a_traceback(tmp_path):
+    done = _run_generate("env.period_s=-5", f"paths.data_dir={tmp_path}", cwd=REPO)
+    assert done.returncode == 2
+    assert "env.period_s=-5" in done.stderr and "Traceback" not in done.stderr
