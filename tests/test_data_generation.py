@@ -11,8 +11,8 @@ import sys
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import REPO, compose_generate
+
 from pgnn.data import dataset_dir, load_dataset
 from pgnn.data.circles import sample_circles
 from pgnn.data.plane import Plane

@@ -73,6 +73,8 @@ def test_desired_path_is_clamped_to_press_depth_below_the_surface():
 
 def test_circle_off_the_plane_is_rejected_with_its_waypoint():
     plane = Plane(centre=np.array([0.5, 0.0, 0.28]), size=np.array([0.6, 0.475, 0.1]), incline_deg=0.0)
-    circle = Circle(index=7, radius=0.05, centre=plane.surface_centre + [0.29, 0, -0.003], orientation="horizontal")
-    with pytest.raises(ConfigError, match="trajectory 7: waypoint 0 .* outside its face"):
+    circle = Circle(
+        index=7, radius=0.05, centre=plane.surface_centre + np.array([0.29, 0, -0.003]), orientation="horizontal"
+    )
+    with pytest.raises(ConfigError, match=r"trajectory 7: waypoint 0 .* outside its face"):
         desired_tip_path(circle, plane=plane, waypoints=100, press_depth=0.005)

@@ -7,8 +7,8 @@ import itertools
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import compose_generate
+
 from pgnn.data.scene import build_scene
 from pgnn.errors import MenagerieUnavailable
 
