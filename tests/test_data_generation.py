@@ -257,3 +257,16 @@ def test_cli_bad_value_is_one_line_not_a_traceback(tmp_path):
     done = _run_generate("env.period_s=-5", f"paths.data_dir={tmp_path}", cwd=REPO)
     assert done.returncode == 2
     assert "env.period_s=-5" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_no_opengl_backend_gives_a_warning_not_a_crash(datasets, tmp_path, monkeypatch):
+    from pgnn.data.preview import render_preview
+
+    ds = datasets["flat_horizontal"]
+    monkeypatch.setenv("MUJOCO_GL", "glfw")  # GLFW needs a display: none here
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = tmp_path / "preview.png"
+    with pytest.warns(UserWarning, match="no preview.png"):
+        assert render_preview(ds.path / "scene.xml", ds.arrays, out) is False
+    assert not out.exists()

@@ -129,7 +129,7 @@ def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> N
     try:
         np.savez(staging / DATA_FILE, **arrays)
         (staging / SCENE_FILE).write_text(scene.xml)
-        preview = render_preview(scene, arrays, staging / PREVIEW_FILE)
+        preview = render_preview(staging / SCENE_FILE, arrays, staging / PREVIEW_FILE)
         meta = _metadata(env_cfg, target, circles, stats, arrays, workers, time.perf_counter() - started, preview)
         meta["data_sha256"] = _sha256(staging / DATA_FILE)
         _write_json(staging / META_FILE, meta)
