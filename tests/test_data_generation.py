@@ -270,3 +270,30 @@ def test_no_opengl_backend_gives_a_warning_not_a_crash(datasets, tmp_path, monke
     with pytest.warns(UserWarning, match="no preview.png"):
         assert render_preview(ds.path / "scene.xml", ds.arrays, out) is False
     assert not out.exists()
+
+
+def test_contact_jacobian_and_its_time_derivative_against_finite_differences(datasets):
+    ds = datasets["incline_horizontal"]
+    model = mujoco.MjModel.from_xml_path(str(ds.path / "scene.xml"))
+    data = mujoco.MjData(model)
+    cone = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "cone")
+    jac = np.zeros((3, model.nv))
+
+    def point_jacobian(q, local):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        world = data.xpos[cone] + data.xmat[cone].reshape(3, 3) @ local
+        mujoco.mj_jac(model, data, jac, None, world, cone)
+        return jac.copy()
+
+    eps = 1e-6
+    for j in np.flatnonzero(ds.arrays["phi"] > 0.5)[::997][:5]:
+        q, qd = ds.arrays["q"][j], ds.arrays["qd"][j]
+        data.qpos[:], data.qvel[:], data.ctrl[:] = q, qd, ds.arrays["tau"][j]
+        mujoco.mj_forward(model, data)
+        point = data.contact[0].pos.copy()
+        local = data.xmat[cone].reshape(3, 3).T @ (point - data.xpos[cone])
+        assert point_jacobian(q, local) == pytest.approx(ds.arrays["jc"][j], abs=1e-12)
+        jdot = (point_jacobian(q + eps * qd, local) - point_jacobian(q - eps * qd, local)) / (2 * eps)
+        assert jdot @ qd == pytest.approx(ds.arrays["jdot_qd"][j], abs=1e-7)
