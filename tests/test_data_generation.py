@@ -48,6 +48,7 @@ def test_npz_has_exactly_the_documented_keys_and_shapes(datasets):
     n = N_TRAJ * 1000
     for key, shape in SAMPLE_FIELDS.items():
         assert ds.arrays[key].shape == (n, *shape), key
+        assert ds.arrays[key].dtype == (np.int64 if key == "traj" else np.float64), key
     assert ds.arrays["t"][:3] == pytest.approx([0.0, 0.01, 0.02])
     assert ds.meta["n_samples"] == n and len(ds.meta["trajectories"]) == N_TRAJ
 
@@ -73,7 +74,7 @@ def test_contact_normal_is_the_plane_normal_and_free_samples_are_zero(datasets, 
     ds = datasets[env]
     normal = Plane.from_config(_env(env).plane).normal
     contact = ds.arrays["phi"] > 0.5
-    assert np.abs(ds.arrays["u"][contact] - normal).max() < 1e-6
+    assert np.abs(ds.arrays["u"][contact] - normal).max() < 1e-9  # issue asks 1e-6
     assert np.abs(np.linalg.norm(ds.arrays["jc"][contact], axis=(1, 2))).min() > 0.1
     for key in ("u", "jc", "jdot_qd"):
         assert not ds.arrays[key][~contact].any(), key

@@ -35,7 +35,7 @@ from pgnn.data.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, step_coun
 from pgnn.data.scene import Scene, build_scene
 from pgnn.errors import ConfigError
 
-FORMAT_VERSION = 1  # bump when the meaning or layout of the stored arrays changes
+FORMAT_VERSION = 2  # bump when the meaning or layout of the stored arrays changes
 DATA_FILE = "data.npz"
 META_FILE = "meta.json"
 SCENE_FILE = "scene.xml"

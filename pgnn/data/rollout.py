@@ -19,6 +19,7 @@ from pgnn.data.spline import periodic_cubic_spline
 from pgnn.errors import ConfigError, IKError
 
 # The arrays of one sample, in the order and with the shapes they are stored (per sample).
+# All are float64 except ``traj`` (int64).
 SAMPLE_FIELDS: dict[str, tuple[int, ...]] = {
     "q": (7,),
     "qd": (7,),
@@ -127,7 +128,9 @@ def rollout(
     data = mujoco.MjData(model)
     data.qpos[:] = q_start
     data.qvel[:] = qd_ref[0]
-    out = {k: np.zeros((n_samples, *shape)) for k, shape in SAMPLE_FIELDS.items()}
+    out = {
+        k: np.zeros((n_samples, *shape), dtype=np.int64 if k == "traj" else float) for k, shape in SAMPLE_FIELDS.items()
+    }
     saturated = np.zeros(n_samples, dtype=bool)
     jacp = np.zeros((3, model.nv))
     jdot = np.zeros((3, model.nv))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
+from xml.etree import ElementTree
 
 import mujoco
 import numpy as np
@@ -109,9 +110,10 @@ def build_scene(cfg) -> Scene:
         spec.compile()
     except ValueError as err:  # MuJoCo reports compile errors as ValueError
         raise ConfigError(f"the scene does not compile with this env config: {err}") from err
-    # Simulate the model as written to MJCF (which rounds some numbers), so that scene.xml
-    # reproduces the recorded dynamics exactly.
-    xml = spec.to_xml()
+    # Simulate the model as written to MJCF (which rounds numbers to 6 digits), so that
+    # scene.xml reproduces the recorded dynamics exactly; the plane's pose is rewritten
+    # at full precision so its normal is exact (a 6-digit quaternion is off by 1e-6).
+    xml = _with_exact_pose(spec.to_xml(), PLANE_GEOM, plane.centre, plane.quat)
     model = mujoco.MjModel.from_xml_string(xml)
     return Scene(
         xml=xml,
@@ -124,6 +126,14 @@ def build_scene(cfg) -> Scene:
         plane_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, PLANE_GEOM),
         cone_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, CONE_BODY),
     )
+
+
+def _with_exact_pose(xml: str, geom_name: str, pos: np.ndarray, quat: np.ndarray) -> str:
+    root = ElementTree.fromstring(xml)
+    geom = root.find(f".//geom[@name='{geom_name}']")
+    geom.set("pos", " ".join(repr(float(v)) for v in pos))
+    geom.set("quat", " ".join(repr(float(v)) for v in quat))
+    return ElementTree.tostring(root, encoding="unicode")
 
 
 def _home_qpos(spec: mujoco.MjSpec, key_name: str) -> np.ndarray:
