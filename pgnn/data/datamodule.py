@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import lightning.pytorch as L
 import numpy as np
@@ -31,18 +31,26 @@ class TensorBatches:
     """Iterable of dict batches sliced from in-memory tensors that share their first dimension.
 
     With ``shuffle`` the rows are permuted once per epoch by a generator seeded from
-    ``(seed, epoch)``, so the order is reproducible and survives resuming. Lightning calls
-    ``set_epoch`` on ``.sampler`` at every epoch start (the PyTorch sampler protocol), hence
-    ``sampler`` is this object.
+    ``(seed, epoch)``, so the order is reproducible and survives resuming. The epoch is read
+    from ``epoch_fn`` when iteration starts (the data module passes the trainer's epoch).
 
     Args:
         tensors: Name -> (N, ...) tensor.
         batch_size: Rows per batch; the last batch may be smaller.
         shuffle: Permute rows each epoch.
         seed: Base seed of the permutation.
+        epoch_fn: Returns the current epoch (default: always 0).
     """
 
-    def __init__(self, tensors: Mapping[str, Tensor], *, batch_size: int, shuffle: bool, seed: int = 0) -> None:
+    def __init__(
+        self,
+        tensors: Mapping[str, Tensor],
+        *,
+        batch_size: int,
+        shuffle: bool,
+        seed: int = 0,
+        epoch_fn: Callable[[], int] | None = None,
+    ) -> None:
         sizes = {v.shape[0] for v in tensors.values()}
         if len(sizes) != 1:
             raise ValueError(f"tensors differ in length: { {k: v.shape[0] for k, v in tensors.items()} }")
@@ -51,11 +59,7 @@ class TensorBatches:
         self.batch_size = int(batch_size)
         self.shuffle = shuffle
         self.seed = int(seed)
-        self.epoch = 0
-        self.sampler = self
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
+        self.epoch_fn = epoch_fn or (lambda: 0)
 
     def __len__(self) -> int:
         return math.ceil(self.n / self.batch_size)
@@ -63,7 +67,7 @@ class TensorBatches:
     def __iter__(self) -> Iterator[dict[str, Tensor]]:
         data = self.tensors
         if self.shuffle:
-            g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + int(self.epoch_fn()))
             perm = torch.randperm(self.n, generator=g)
             device = next(iter(data.values())).device
             perm = perm.to(device)
@@ -203,7 +207,9 @@ class ContactDataModule(L.LightningDataModule):
         self.setup()
         device = self._device()
         tensors = {k: v.to(device) for k, v in self.parts[part].items()}
-        return TensorBatches(tensors, batch_size=batch_size, shuffle=shuffle, seed=self.shuffle_seed)
+        trainer = getattr(self, "trainer", None)
+        epoch_fn = (lambda: trainer.current_epoch) if trainer is not None else None
+        return TensorBatches(tensors, batch_size=batch_size, shuffle=shuffle, seed=self.shuffle_seed, epoch_fn=epoch_fn)
 
     def train_dataloader(self) -> TensorBatches:
         return self._batches("train", batch_size=self.batch_size, shuffle=True)

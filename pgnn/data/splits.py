@@ -53,10 +53,10 @@ def split_trajectories(
         if not 0.0 <= value < 1.0:
             raise ConfigError(f"{key} = {value} is invalid: must be in [0, 1)")
     n = int(n_trajectories)
-    n_test = int(round(test_fraction * n))
+    n_test = round(test_fraction * n)
     test = np.random.default_rng([seed, _TEST_STREAM]).permutation(n)[:n_test]
     rest = np.setdiff1d(np.arange(n), test)
-    n_val = int(round(val_fraction * len(rest)))
+    n_val = round(val_fraction * len(rest))
     val = np.random.default_rng([seed, _VAL_STREAM, n]).permutation(rest)[:n_val]
     train = np.setdiff1d(rest, val)
     split = Split(train=np.sort(train), val=np.sort(val), test=np.sort(test))

@@ -1,0 +1,19 @@
+# python -m pgnn.train [scenario=flat|incline|all|flat_to_incline|incline_to_flat]
+#                      [model=pgnn|ffnn] [lambda_schedule=constant|warm|cold] [seed=N] [-m ...]
+defaults:
+  - scenario: flat
+  - model: pgnn
+  - lambda_schedule: constant
+  - data: default
+  - trainer: default
+  - callbacks: default
+  - logger: tensorboard
+  - paths: default
+  - hydra: default
+  - _self_
+
+seed: 0                  # training seed (init, shuffling); 0 is a real seed. null: unseeded
+workers: 1               # processes generating a missing dataset (the data does not depend on it)
+torch_threads: 1         # CPU threads for torch (null: torch's default); 1 is fastest for this small MLP
+resume: null             # checkpoint to continue from, e.g. <run dir>/checkpoints/last.ckpt
+output_dir: ${hydra:runtime.output_dir}   # this run's directory (set by hydra.run/sweep below)

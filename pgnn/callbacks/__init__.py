@@ -1,0 +1,1 @@
+"""Lightning callbacks: λ schedules, test figures, throughput timing."""

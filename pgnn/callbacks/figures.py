@@ -1,0 +1,68 @@
+"""Test-time figure: predicted against true q̈ on one test trajectory, contact periods shaded."""
+
+from __future__ import annotations
+
+import pathlib
+
+import lightning.pytorch as L
+import numpy as np
+
+
+def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarray, phi: np.ndarray, title: str):
+    """One panel per joint of ``qdd_true``/``qdd_pred`` (T, n) over ``t`` (T,), shading samples with ``phi`` = 1."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # imported lazily: only the test-time figure needs it
+
+    n = qdd_true.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n), sharex=True, squeeze=False)
+    contact = phi > 0.5
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    for j, ax in enumerate(axes[:, 0]):
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            ax.axvspan(t[start], t[stop - 1] + dt, color="tab:orange", alpha=0.15, lw=0)
+        ax.plot(t, qdd_true[:, j], color="k", lw=1.0, label="true")
+        ax.plot(t, qdd_pred[:, j], color="tab:blue", lw=1.0, label="predicted")
+        ax.set_ylabel(f"q̈{j + 1}")
+    axes[0, 0].set_title(title)
+    axes[0, 0].legend(loc="upper right", fontsize="small")
+    axes[-1, 0].set_xlabel("t [s] (shaded: in contact)")
+    fig.tight_layout()
+    return fig
+
+
+class TestTrajectoryFigure(L.Callback):
+    """After testing, draws the first test trajectory to TensorBoard (``test/qdd``) and to a PNG.
+
+    Args:
+        filename: PNG written into ``output_dir`` (None: TensorBoard only).
+        output_dir: Directory for the PNG.
+    """
+
+    def __init__(self, *, filename: str | None = "test_trajectory.png", output_dir: str | None = None) -> None:
+        self.filename = filename
+        self.output_dir = output_dir
+
+    def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        out = getattr(pl_module, "test_outputs", None)
+        if not out:
+            return
+        traj = out["traj"].cpu().numpy()
+        mask = traj == traj[0]
+        fig = trajectory_figure(
+            t=out["t"].cpu().numpy()[mask],
+            qdd_true=out["qdd_true"].cpu().numpy()[mask],
+            qdd_pred=out["qdd_pred"].cpu().numpy()[mask],
+            phi=out["phi"].cpu().numpy()[mask],
+            title=f"test trajectory {int(traj[0]) % 1_000_000} (env {int(traj[0]) // 1_000_000}), rad/s²",
+        )
+        for logger in trainer.loggers:
+            if hasattr(logger.experiment, "add_figure"):
+                logger.experiment.add_figure("test/qdd", fig, global_step=trainer.global_step, close=False)
+        if self.filename and self.output_dir:
+            fig.savefig(pathlib.Path(self.output_dir) / self.filename, dpi=100)
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)

@@ -1,0 +1,41 @@
+"""Training throughput: samples per second over the training part of each epoch (validation excluded)."""
+
+from __future__ import annotations
+
+import time
+
+import lightning.pytorch as L
+import torch
+
+
+class Throughput(L.Callback):
+    """Times training batches from epoch start to the first validation (or epoch end) and counts samples."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self.samples = 0
+        self._t0: float | None = None
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._t0 = time.perf_counter()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
+        self.samples += int(batch["x"].shape[0])
+
+    def _stop(self, pl_module: L.LightningModule) -> None:
+        if self._t0 is not None:
+            if pl_module.device.type == "cuda":  # count queued kernels in this epoch's time
+                torch.cuda.synchronize(pl_module.device)
+            self.seconds += time.perf_counter() - self._t0
+            self._t0 = None
+
+    def on_validation_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.training:
+            self._stop(pl_module)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._stop(pl_module)
+
+    @property
+    def samples_per_second(self) -> float:
+        return self.samples / self.seconds if self.seconds > 0 else float("nan")

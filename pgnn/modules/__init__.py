@@ -1,0 +1,1 @@
+"""Networks, pure loss functions, the normaliser and the LightningModule that combines them."""

@@ -1,0 +1,104 @@
+"""Pure loss and constraint functions (no state, no config).
+
+Shapes: ``B`` samples, ``n`` joints (7), contact Jacobian rows ``k = 3``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+PENALTIES = ("hinge", "squared_hinge")
+
+
+def mse(pred: Tensor, target: Tensor) -> Tensor:
+    """Mean squared error over all samples and joints (paper Eq. 9), in the units given."""
+    return torch.mean((pred - target) ** 2)
+
+
+def contact_acceleration(*, qdd: Tensor, u: Tensor, jc: Tensor, jdot_qd: Tensor | None = None) -> Tensor:
+    """Normal acceleration of the contact point, ``s = uᵀ J_c q̈ (+ uᵀ J̇_c q̇)``.
+
+    Args:
+        qdd: (B, n) joint accelerations in physical units, rad/s^2.
+        u: (B, 3) unit contact normal (plane -> cone); zeros when free.
+        jc: (B, 3, n) translational contact Jacobian.
+        jdot_qd: (B, 3) ``J̇_c q̇`` in m/s^2; added when given (exact second-order form, paper Eq. 7).
+
+    Returns:
+        s: (B,) in m/s^2; ``s < 0`` means the prediction accelerates into the surface.
+    """
+    if qdd.ndim != 2 or jc.shape != (*qdd.shape[:1], u.shape[-1], qdd.shape[-1]):
+        raise ValueError(f"shapes do not match: qdd {tuple(qdd.shape)}, u {tuple(u.shape)}, jc {tuple(jc.shape)}")
+    a = torch.bmm(jc, qdd.unsqueeze(-1)).squeeze(-1)  # (B, 3) Cartesian acceleration of the contact point
+    if jdot_qd is not None:
+        a = a + jdot_qd
+    return (u * a).sum(-1)
+
+
+def contact_penalty(s: Tensor, *, phi: Tensor, penalty: str = "hinge") -> Tensor:
+    """Mean over in-contact samples of ``relu(-s)`` (hinge) or ``relu(-s)^2`` (squared hinge).
+
+    Args:
+        s: (B,) normal contact acceleration, m/s^2.
+        phi: (B,) contact activation, 1 in contact and 0 free.
+        penalty: ``"hinge"`` (paper) or ``"squared_hinge"``.
+
+    Returns:
+        Scalar; exactly 0 (with a zero gradient) when no sample of the batch is in contact.
+    """
+    if penalty not in PENALTIES:
+        raise ValueError(f"penalty = {penalty!r} is not one of {PENALTIES}")
+    contact = phi > 0.5
+    violation = torch.relu(-s)
+    if penalty == "squared_hinge":
+        violation = violation * violation
+    # where(), not a product, so a non-finite s on a free sample cannot leak into the loss
+    total = torch.where(contact, violation, torch.zeros_like(violation)).sum()
+    return total / contact.sum().clamp(min=1)
+
+
+def impenetrability(
+    *,
+    qdd: Tensor,
+    u: Tensor,
+    jc: Tensor,
+    phi: Tensor,
+    jdot_qd: Tensor | None = None,
+    second_order: bool = False,
+    penalty: str = "hinge",
+) -> Tensor:
+    """Impenetrability loss L_IMP (paper Eq. 10): penalises ``uᵀ J_c q̈ < 0`` on in-contact samples.
+
+    Args:
+        qdd: (B, n) predicted joint accelerations in physical units (de-standardised), rad/s^2.
+        u: (B, 3) contact normal.
+        jc: (B, 3, n) contact Jacobian.
+        phi: (B,) contact activation.
+        jdot_qd: (B, 3) ``J̇_c q̇``, used only when ``second_order`` is true.
+        second_order: Add ``uᵀ J̇_c q̇`` (paper Eq. 7); the paper drops it (low velocities).
+        penalty: ``"hinge"`` or ``"squared_hinge"``.
+
+    Returns:
+        Scalar penalty, 0 when the batch has no contact sample.
+    """
+    if second_order and jdot_qd is None:
+        raise ValueError("second_order=True needs jdot_qd")
+    s = contact_acceleration(qdd=qdd, u=u, jc=jc, jdot_qd=jdot_qd if second_order else None)
+    return contact_penalty(s, phi=phi, penalty=penalty)
+
+
+def violation_sums(s: Tensor, *, phi: Tensor) -> Tensor:
+    """Sums for violation metrics, kept on device so they can be accumulated without a host sync.
+
+    Returns:
+        (3,) tensor: number of in-contact samples, number with ``s < 0``, and the sum of ``relu(-s)``.
+    """
+    contact = phi > 0.5
+    return torch.stack(
+        [
+            contact.sum().to(s.dtype),
+            (contact & (s < 0)).sum().to(s.dtype),
+            torch.where(contact, torch.relu(-s), torch.zeros_like(s)).sum(),
+        ]
+    )

@@ -1,0 +1,232 @@
+"""Train and test one model on one scenario: ``python -m pgnn.train [scenario=...] [model=...] [-m ...]``.
+
+``train(cfg)`` is a plain function (tests call it on a composed config); ``main`` is the
+thin Hydra entry point. A run leaves TensorBoard logs, checkpoints, a test figure and
+``results.json`` (written last and atomically, only when the run succeeded) in its directory.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import os
+import pathlib
+import secrets
+import sys
+import time
+from typing import Any
+
+import hydra
+import lightning.pytorch as L
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from pgnn.callbacks.lambda_schedule import LambdaScheduleCallback
+from pgnn.callbacks.throughput import Throughput
+from pgnn.data.datamodule import ContactDataModule
+from pgnn.errors import ConfigError
+from pgnn.modules import losses
+from pgnn.modules.dynamics_module import DynamicsModule, NonFiniteLossError
+
+RESULTS_FILE = "results.json"
+
+# One id per process, so every resolution of hydra.run.dir / sweep.dir agrees.
+_RUN_ID = f"{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}_{os.getpid()}{secrets.token_hex(2)}"
+if not OmegaConf.has_resolver("pgnn_run_id"):
+    OmegaConf.register_new_resolver("pgnn_run_id", lambda: _RUN_ID)
+
+
+def _int_at_least(cfg: DictConfig, key: str, minimum: int) -> int:
+    value = OmegaConf.select(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{key} = {value!r} is invalid: must be an integer >= {minimum}")
+    return value
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Reject user-fixable config errors before any data is generated or training starts.
+
+    Raises:
+        ConfigError: naming the key, the value and what is allowed.
+    """
+    _int_at_least(cfg, "data.batch_size", 1)
+    _int_at_least(cfg, "data.eval_batch_size", 1)
+    _int_at_least(cfg, "workers", 1)
+    _int_at_least(cfg, "trainer.max_epochs", 1)
+    if OmegaConf.select(cfg, "callbacks.early_stopping") is not None:
+        _int_at_least(cfg, "callbacks.early_stopping.patience", 0)
+    if cfg.seed is not None:
+        _int_at_least(cfg, "seed", 0)
+    if cfg.get("torch_threads") is not None:
+        _int_at_least(cfg, "torch_threads", 1)
+    if cfg.model.loss.penalty not in losses.PENALTIES:
+        raise ConfigError(
+            f"model.loss.penalty = {cfg.model.loss.penalty!r} is invalid: allowed {list(losses.PENALTIES)}"
+        )
+    if not isinstance(cfg.model.loss.second_order, bool):
+        raise ConfigError(f"model.loss.second_order = {cfg.model.loss.second_order!r} is invalid: true or false")
+
+
+def schedule_params(cfg: DictConfig) -> dict[str, Any]:
+    """The λ schedule's config without its name (what ``instantiate`` receives)."""
+    params = OmegaConf.to_container(cfg.lambda_schedule, resolve=True)
+    params.pop("name", None)
+    return params
+
+
+def build_datamodule(cfg: DictConfig) -> ContactDataModule:
+    """The scenario's data module (splits are checked here, before any data is loaded)."""
+    return ContactDataModule(
+        envs=cfg.scenario.envs,
+        train=list(cfg.scenario.train),
+        test=list(cfg.scenario.test),
+        data_dir=cfg.paths.data_dir,
+        workers=cfg.workers,
+        batch_size=cfg.data.batch_size,
+        eval_batch_size=cfg.data.eval_batch_size,
+        split_seed=cfg.data.split_seed,
+        test_fraction=cfg.data.test_fraction,
+        val_fraction=cfg.data.val_fraction,
+        shuffle_seed=cfg.seed if cfg.seed is not None else 0,
+    )
+
+
+def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fit on the scenario's train envs, early-stop on val MSE, test the best checkpoint, write results.
+
+    Returns:
+        (results, objects): the ``results.json`` content and the trainer, module, datamodule.
+
+    Raises:
+        ConfigError: bad config, before training starts.
+        NonFiniteLossError: the loss became NaN/inf (no results.json is written).
+    """
+    t_start = time.perf_counter()
+    check_config(cfg)
+    schedule = hydra.utils.instantiate(schedule_params(cfg))  # validates its parameters
+    if cfg.get("torch_threads") is not None:
+        torch.set_num_threads(cfg.torch_threads)
+    out_dir = pathlib.Path(cfg.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.resume is not None and not pathlib.Path(cfg.resume).is_file():
+        raise ConfigError(f"resume = {cfg.resume!r} is invalid: not a checkpoint file")
+
+    datamodule = build_datamodule(cfg)
+    datamodule.setup("fit")  # loads or generates the data; the module needs the train statistics
+    in_dim = datamodule.parts["train"]["x"].shape[1]
+    out_dim = datamodule.parts["train"]["y"].shape[1]
+    if (cfg.model.net.in_dim, cfg.model.net.out_dim) != (in_dim, out_dim):
+        raise ConfigError(
+            f"model.net.in_dim/out_dim = {cfg.model.net.in_dim}/{cfg.model.net.out_dim} is invalid: "
+            f"the data has {in_dim} inputs and {out_dim} targets"
+        )
+
+    if cfg.seed is not None:  # seed 0 is a seed; seed after data loading so a cached/generated dataset agree
+        L.seed_everything(cfg.seed, workers=True, verbose=False)
+    use_penalty = bool(cfg.model.use_penalty)
+    module = DynamicsModule(
+        net=hydra.utils.instantiate(cfg.model.net),
+        optimizer=hydra.utils.instantiate(cfg.model.optimizer),
+        use_penalty=use_penalty,
+        lambda_imp=float(schedule(0)),
+        penalty=cfg.model.loss.penalty,
+        second_order=cfg.model.loss.second_order,
+        net_cfg=OmegaConf.to_container(cfg.model.net, resolve=True),
+    )
+    module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
+
+    throughput = Throughput()
+    callbacks: list[L.Callback] = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    callbacks.append(throughput)
+    if use_penalty:
+        callbacks.append(LambdaScheduleCallback(schedule))
+    loggers = [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.resume)
+    if not math.isfinite(float(trainer.callback_metrics.get("val/mse", float("nan")))):
+        raise NonFiniteLossError(f"validation MSE is not finite after epoch {trainer.current_epoch - 1}")
+    ckpt_cb = trainer.checkpoint_callback
+    best_path = ckpt_cb.best_model_path if ckpt_cb is not None else ""
+    trainer.test(module, datamodule=datamodule, ckpt_path=best_path or None, verbose=False)
+
+    best_epoch = None
+    if best_path:
+        best_epoch = int(torch.load(best_path, map_location="cpu", weights_only=False)["epoch"])
+    env_names = datamodule.env_names
+    test = dict(module.test_metrics)
+    test["per_env"] = {env_names[i]: m for i, m in test.get("per_env", {}).items()}
+    results = {
+        "status": "ok",
+        "scenario": cfg.scenario.name,
+        "train_envs": list(cfg.scenario.train),
+        "test_envs": list(cfg.scenario.test),
+        "model": cfg.model.name,
+        "penalty": {
+            "used": use_penalty,
+            "kind": cfg.model.loss.penalty,
+            "second_order": cfg.model.loss.second_order,
+        },
+        "lambda_schedule": {"name": cfg.lambda_schedule.name, **schedule_params(cfg)},
+        "seed": cfg.seed,
+        "split_seed": cfg.data.split_seed,
+        "batch_size": cfg.data.batch_size,
+        "torch_threads": torch.get_num_threads(),
+        "dataset_hashes": datamodule.hashes,
+        "n_samples": {part: int(t["x"].shape[0]) for part, t in datamodule.parts.items()},
+        "epochs_run": int(trainer.current_epoch),
+        "best_epoch": best_epoch,  # 0-based epoch of the checkpoint that was tested
+        "best_val_mse": float(ckpt_cb.best_model_score) if ckpt_cb and ckpt_cb.best_model_score is not None else None,
+        "stopped_early": bool(trainer.early_stopping_callback and trainer.early_stopping_callback.stopped_epoch),
+        "resumed_from": cfg.resume,
+        "wall_time_s": time.perf_counter() - t_start,
+        "train_time_s": throughput.seconds,
+        "throughput_samples_per_s": throughput.samples_per_second,
+        "checkpoint": best_path,
+        "test": test,
+    }
+    results = _json_safe(results)
+    write_json_atomic(out_dir / RESULTS_FILE, results)
+    return results, {"trainer": trainer, "module": module, "datamodule": datamodule}
+
+
+def _json_safe(obj: Any) -> Any:
+    """NaN/inf -> None (strict JSON), recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def write_json_atomic(path: pathlib.Path, obj: dict) -> None:
+    """Write ``obj`` to ``path`` through a temporary file and ``os.replace``, so readers never see half a file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, allow_nan=False)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    try:
+        results, _ = train(cfg)
+    except (ConfigError, NonFiniteLossError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    test = results["test"]
+    print(
+        f"{results['scenario']}/{results['model']} seed {results['seed']}: test mse {test['mse']:.4f}, "
+        f"violation rate {test['violation_rate']}, {results['epochs_run']} epochs -> {cfg.output_dir}",
+        file=sys.stderr,
+    )
+    return results["best_val_mse"]
+
+
+if __name__ == "__main__":
+    main()
