@@ -203,18 +203,44 @@ def _leaves_nothing(root: pathlib.Path) -> bool:
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("env.circle.radii=[0.05,-0.01]", r"env.circle.radii contains -0.01"),
-        ("env.circle.radii=[]", r"env.circle.radii is empty"),
-        ("env.period_s=0", r"env.period_s=0"),
-        ("env.period_s=-1", r"env.period_s=-1"),
-        ("env.n_trajectories=0", r"env.n_trajectories=0"),
-        ("env.circle.orientation=diagonal", r"orientation='diagonal'"),
-        ("env.sim.integrator=leapfrog", r"env.sim.integrator='leapfrog'"),
+        ("env.circle.radii=[0.05,-0.01]", r"env.circle.radii=\[0.05, -0.01\] is invalid: allowed a non-empty"),
+        ("env.circle.radii=[]", r"env.circle.radii=\[\] is invalid"),
+        ("env.period_s=0", r"env.period_s=0 is invalid: allowed a number > 0"),
+        ("env.period_s=-1", r"env.period_s=-1 is invalid"),
+        ("env.n_trajectories=0", r"env.n_trajectories=0 is invalid: allowed an integer >= 1"),
+        ("env.n_trajectories=2.5", r"env.n_trajectories=2.5 is invalid"),
+        ("env.n_trajectories=many", r"env.n_trajectories='many' is invalid"),
+        ("env.circle.orientation=diagonal", r"env.circle.orientation='diagonal' is invalid"),
+        ("env.sim.integrator=leapfrog", r"env.sim.integrator='leapfrog' is invalid: allowed one of \['euler'"),
+        ("env.sim.timestep=0", r"env.sim.timestep=0 is invalid"),
+        ("env.sim.record_hz=300", r"1 / \(record_hz \* timestep\) must be a whole number"),
+        ("env.period_s=0.005", r"env.period_s=0.005 must be a whole number of samples"),
+        ("env.plane.incline_deg=90", r"env.plane.incline_deg=90 is invalid: allowed a number in \[0, 90\)"),
+        ("env.plane.size=[0.6,0.475]", r"env.plane.size=\[0.6, 0.475\] is invalid: allowed 3 numbers > 0"),
+        ("env.plane.friction=[-0.1,0,0]", r"env.plane.friction=\[-0.1, 0, 0\] is invalid"),
+        ("env.plane.condim=2", r"env.plane.condim=2 is invalid: allowed 1, 3, 4 or 6"),
+        ("env.cone.height=-0.056", r"env.cone.height=-0.056 is invalid"),
+        ("env.cone.tip_radius=0.1", r"env.cone.tip_radius=0.1 is invalid: must be smaller than env.cone.height"),
+        ("env.cone.segments=2", r"env.cone.segments=2 is invalid: allowed an integer >= 3"),
+        ("env.robot.torque_limits=[87,87,87]", r"env.robot.torque_limits=\[87, 87, 87\] is invalid: allowed 7"),
+        ("env.controller.kp=-1", r"env.controller.kp=-1 is invalid"),
+        ("env.circle.waypoints=2", r"env.circle.waypoints=2 is invalid"),
+        ("env.circle.offset_range=[0.01,0.01]", r"env.circle.offset_range=\[0.01, 0.01\] is invalid"),
+        ("env.seed=-3", r"env.seed=-3 is invalid: allowed an integer >= 0"),
+        ("env.sim.warmstart=maybe", r"env.sim.warmstart='maybe' is invalid: allowed true or false"),
+        ("env.render.width=0", r"env.render.width=0 is invalid"),
     ],
 )
 def test_bad_generation_settings_fail_clearly_and_cache_nothing(tmp_path, override, message):
     with pytest.raises(ConfigError, match=message):
         load_dataset(compose_generate(*TINY, override).env, data_dir=tmp_path)
+    assert _leaves_nothing(tmp_path)
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, "two"])
+def test_bad_worker_count_fails_clearly(tmp_path, workers):
+    with pytest.raises(ConfigError, match=r"workers=.* is invalid: allowed an integer >= 1"):
+        load_dataset(compose_generate(*TINY).env, data_dir=tmp_path, workers=workers)
     assert _leaves_nothing(tmp_path)
 
 

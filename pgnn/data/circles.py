@@ -18,8 +18,6 @@ import numpy as np
 from pgnn.data.plane import Plane
 from pgnn.errors import ConfigError
 
-ORIENTATIONS = ("horizontal", "vertical")
-
 
 @dataclasses.dataclass(frozen=True)
 class Circle:
@@ -46,30 +44,6 @@ class Circle:
         else:
             offsets = np.stack([zero, c, s], axis=1)
         return self.centre + self.radius * offsets
-
-
-def validate_circle_config(circle_cfg, n_trajectories: int, period_s: float) -> None:
-    """Raise ConfigError for values no circle can be made from."""
-    if circle_cfg.orientation not in ORIENTATIONS:
-        raise ConfigError(f"env.circle.orientation={circle_cfg.orientation!r}; allowed: {list(ORIENTATIONS)}")
-    radii = list(circle_cfg.radii)
-    if not radii:
-        raise ConfigError("env.circle.radii is empty; give at least one radius in metres")
-    for r in radii:
-        if not isinstance(r, (int, float)) or isinstance(r, bool) or not r > 0:
-            raise ConfigError(f"env.circle.radii contains {r!r}; every radius must be a number > 0 (metres)")
-    if isinstance(n_trajectories, bool) or not isinstance(n_trajectories, int) or n_trajectories < 1:
-        raise ConfigError(f"env.n_trajectories={n_trajectories!r}; must be an integer >= 1")
-    if isinstance(period_s, bool) or not isinstance(period_s, (int, float)) or not period_s > 0:
-        raise ConfigError(f"env.period_s={period_s!r}; must be a number > 0 (seconds per circle)")
-    if circle_cfg.waypoints < 3:
-        raise ConfigError(f"env.circle.waypoints={circle_cfg.waypoints!r}; must be >= 3")
-    if not circle_cfg.press_depth >= 0:
-        raise ConfigError(f"env.circle.press_depth={circle_cfg.press_depth!r}; must be >= 0 (metres)")
-    if len(circle_cfg.centre) != 3 or len(circle_cfg.offset_range) != 3:
-        raise ConfigError("env.circle.centre and env.circle.offset_range must have 3 values (x, y, z)")
-    if any(o < 0 for o in circle_cfg.offset_range):
-        raise ConfigError(f"env.circle.offset_range={list(circle_cfg.offset_range)}; values must be >= 0")
 
 
 def sample_circles(circle_cfg, *, plane: Plane, n_trajectories: int, seed: int) -> list[Circle]:

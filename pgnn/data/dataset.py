@@ -29,11 +29,11 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pgnn.data.circles import Circle, sample_circles, validate_circle_config
+from pgnn.data.circles import Circle, sample_circles
 from pgnn.data.preview import render_preview
 from pgnn.data.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, step_counts
 from pgnn.data.scene import Scene, build_scene
-from pgnn.errors import ConfigError
+from pgnn.data.validation import validate_env, validate_workers
 
 FORMAT_VERSION = 2  # bump when the meaning or layout of the stored arrays changes
 DATA_FILE = "data.npz"
@@ -106,9 +106,8 @@ def load_dataset(env_cfg: DictConfig, *, data_dir: str | os.PathLike | None = No
 
 def validate_env_config(env_cfg: DictConfig, *, workers: int = 1) -> None:
     """Raise ConfigError for generation settings that cannot work, before any simulation."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers={workers!r}; must be an integer >= 1")
-    validate_circle_config(env_cfg.circle, env_cfg.n_trajectories, env_cfg.period_s)
+    validate_workers(workers)
+    validate_env(env_cfg)
     step_counts(env_cfg.sim, float(env_cfg.period_s))
 
 

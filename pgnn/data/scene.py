@@ -32,6 +32,13 @@ CONE_BODY = "cone"
 PLANE_GEOM = "contact_plane"
 PREVIEW_CAMERA = "preview"
 _TIP_BIT = 2  # collision bit shared only by the tip sphere and the plane
+INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+FRICTION_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,22 +247,9 @@ def _add_preview_dressing(spec: mujoco.MjSpec, plane: Plane, render) -> None:
 
 
 def _set_options(spec: mujoco.MjSpec, sim) -> None:
-    integrators = {
-        "euler": mujoco.mjtIntegrator.mjINT_EULER,
-        "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-        "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-        "rk4": mujoco.mjtIntegrator.mjINT_RK4,
-    }
-    if sim.integrator not in integrators:
-        raise ConfigError(f"env.sim.integrator={sim.integrator!r}; allowed: {sorted(integrators)}")
-    cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-    if sim.friction_cone not in cones:
-        raise ConfigError(f"env.sim.friction_cone={sim.friction_cone!r}; allowed: {sorted(cones)}")
-    if not sim.timestep > 0:
-        raise ConfigError(f"env.sim.timestep={sim.timestep!r}; must be > 0 seconds")
     spec.option.timestep = sim.timestep
-    spec.option.integrator = integrators[sim.integrator]
-    spec.option.cone = cones[sim.friction_cone]
+    spec.option.integrator = INTEGRATORS[sim.integrator]
+    spec.option.cone = FRICTION_CONES[sim.friction_cone]
     spec.option.impratio = sim.impratio
     spec.option.tolerance = sim.solver_tolerance
     spec.option.iterations = sim.solver_iterations

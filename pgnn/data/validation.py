@@ -1,0 +1,119 @@
+"""Checks of every generation setting, run before any simulation starts.
+
+Each rule names a key of the ``env`` config, a predicate and what is allowed, so a bad
+value produces one message: ``env.<key>=<value>: <allowed>``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from pgnn.data.scene import FRICTION_CONES, INTEGRATORS
+from pgnn.errors import ConfigError
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _integer(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _positive(v: Any) -> bool:
+    return _number(v) and v > 0
+
+
+def _non_negative(v: Any) -> bool:
+    return _number(v) and v >= 0
+
+
+def _vector(n: int, element: Callable[[Any], bool] = _number) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, list | tuple | ListConfig) and len(v) == n and all(element(x) for x in v)
+
+
+def _at_least(k: int) -> Callable[[Any], bool]:
+    return lambda v: _integer(v) and v >= k
+
+
+@dataclasses.dataclass(frozen=True)
+class Rule:
+    key: str  # dotted path inside the env config
+    check: Callable[[Any], bool]
+    allowed: str
+
+
+RULES: tuple[Rule, ...] = (
+    Rule("name", lambda v: isinstance(v, str) and v.isidentifier(), "a non-empty name of letters, digits and _"),
+    Rule("n_trajectories", _at_least(1), "an integer >= 1"),
+    Rule("period_s", _positive, "a number > 0 (seconds per circle)"),
+    Rule("seed", lambda v: _integer(v) and v >= 0, "an integer >= 0"),
+    Rule("robot.torque_limits", _vector(7, _positive), "7 numbers > 0 (N m)"),
+    Rule("cone.height", _positive, "a number > 0 (m)"),
+    Rule("cone.base_radius", _positive, "a number > 0 (m)"),
+    Rule("cone.segments", _at_least(3), "an integer >= 3"),
+    Rule("cone.mass", _positive, "a number > 0 (kg)"),
+    Rule("cone.tip_radius", _positive, "a number > 0 (m), smaller than cone.height"),
+    Rule("plane.size", _vector(3, _positive), "3 numbers > 0 (full extents, m)"),
+    Rule("plane.pos", _vector(3), "3 numbers (box centre, m)"),
+    Rule("plane.incline_deg", lambda v: _number(v) and 0 <= v < 90, "a number in [0, 90) (degrees)"),
+    Rule("plane.condim", lambda v: v in (1, 3, 4, 6) and _integer(v), "1, 3, 4 or 6"),
+    Rule("plane.friction", _vector(3, _non_negative), "3 numbers >= 0 (sliding, torsional, rolling)"),
+    Rule("plane.solref", _vector(2), "2 numbers (timeconst, dampratio; or -stiffness, -damping)"),
+    Rule("plane.solimp", _vector(5), "5 numbers (dmin, dmax, width, midpoint, power)"),
+    Rule("sim.timestep", _positive, "a number > 0 (s)"),
+    Rule("sim.record_hz", _positive, "a number > 0 (Hz)"),
+    Rule("sim.integrator", lambda v: v in INTEGRATORS, f"one of {sorted(INTEGRATORS)}"),
+    Rule("sim.friction_cone", lambda v: v in FRICTION_CONES, f"one of {sorted(FRICTION_CONES)}"),
+    Rule("sim.impratio", _positive, "a number > 0"),
+    Rule("sim.solver_iterations", _at_least(1), "an integer >= 1"),
+    Rule("sim.solver_tolerance", _non_negative, "a number >= 0"),
+    Rule("sim.warmstart", lambda v: isinstance(v, bool), "true or false"),
+    Rule("controller.kp", _non_negative, "a number >= 0 (1/s^2)"),
+    Rule("controller.kd", _non_negative, "a number >= 0 (1/s)"),
+    Rule("circle.orientation", lambda v: v in ("horizontal", "vertical"), "horizontal or vertical"),
+    Rule(
+        "circle.radii",
+        lambda v: isinstance(v, ListConfig | list) and len(v) > 0 and all(_positive(r) for r in v),
+        "a non-empty list of numbers > 0 (m)",
+    ),
+    Rule("circle.centre", _vector(3), "3 numbers (m, relative to the plane's surface centre)"),
+    Rule("circle.offset_range", _vector(3, _non_negative), "3 numbers >= 0 (m)"),
+    Rule("circle.press_depth", _non_negative, "a number >= 0 (m)"),
+    Rule("circle.waypoints", _at_least(3), "an integer >= 3"),
+    Rule("ik.max_iterations", _at_least(1), "an integer >= 1"),
+    Rule("ik.position_tolerance", _positive, "a number > 0 (m)"),
+    Rule("ik.axis_tolerance", _positive, "a number > 0 (rad)"),
+    Rule("ik.damping", _non_negative, "a number >= 0"),
+    Rule("ik.step_limit", _positive, "a number > 0 (rad)"),
+    Rule("ik.posture_gain", _non_negative, "a number >= 0"),
+    Rule("render.width", _at_least(1), "an integer >= 1 (pixels)"),
+    Rule("render.height", _at_least(1), "an integer >= 1 (pixels)"),
+    Rule("render.camera_offset", _vector(3), "3 numbers (m)"),
+)
+
+
+def validate_env(env_cfg: DictConfig) -> None:
+    """Raise ConfigError naming the first invalid ``env`` key, its value and what is allowed."""
+    for rule in RULES:
+        value = OmegaConf.select(env_cfg, rule.key, default="<missing>")
+        if value == "<missing>":
+            raise ConfigError(f"env.{rule.key} is missing; expected {rule.allowed}")
+        plain = OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
+        if not rule.check(value):
+            raise ConfigError(f"env.{rule.key}={plain!r} is invalid: allowed {rule.allowed}")
+    if env_cfg.cone.tip_radius >= env_cfg.cone.height:
+        raise ConfigError(
+            f"env.cone.tip_radius={env_cfg.cone.tip_radius!r} is invalid: must be smaller than "
+            f"env.cone.height={env_cfg.cone.height!r}"
+        )
+
+
+def validate_workers(workers: Any) -> None:
+    if not _at_least(1)(workers):
+        raise ConfigError(f"workers={workers!r} is invalid: allowed an integer >= 1")
