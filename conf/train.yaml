@@ -15,5 +15,6 @@ defaults:
 seed: 0                  # training seed (init, shuffling); 0 is a real seed. null: unseeded
 workers: 1               # processes generating a missing dataset (the data does not depend on it)
 torch_threads: 1         # CPU threads for torch (null: torch's default); 1 is fastest for this small MLP
-resume: null             # checkpoint to continue from, e.g. <run dir>/checkpoints/last.ckpt
+resume: null             # checkpoint to continue from, e.g. <run dir>/checkpoints/last.ckpt;
+                         # checkpoints then keep going to that dir, logs and results to the new run dir
 output_dir: ${hydra:runtime.output_dir}   # this run's directory (set by hydra.run/sweep below)

@@ -20,7 +20,8 @@ from typing import Any
 import hydra
 import lightning.pytorch as L
 import torch
-from omegaconf import DictConfig, OmegaConf
+from hydra.errors import InstantiationException
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from pgnn.callbacks.lambda_schedule import LambdaScheduleCallback
 from pgnn.callbacks.throughput import Throughput
@@ -75,6 +76,16 @@ def schedule_params(cfg: DictConfig) -> dict[str, Any]:
     return params
 
 
+def build_schedule(cfg: DictConfig):
+    """Instantiate the λ schedule; its constructor validates the parameters (ConfigError, unwrapped)."""
+    try:
+        return hydra.utils.instantiate(schedule_params(cfg))
+    except InstantiationException as err:
+        if isinstance(err.__cause__, ConfigError):
+            raise err.__cause__ from None
+        raise
+
+
 def build_datamodule(cfg: DictConfig) -> ContactDataModule:
     """The scenario's data module (splits are checked here, before any data is loaded)."""
     return ContactDataModule(
@@ -104,7 +115,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     t_start = time.perf_counter()
     check_config(cfg)
-    schedule = hydra.utils.instantiate(schedule_params(cfg))  # validates its parameters
+    schedule = build_schedule(cfg)
     if cfg.get("torch_threads") is not None:
         torch.set_num_threads(cfg.torch_threads)
     out_dir = pathlib.Path(cfg.output_dir)
@@ -136,6 +147,11 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
 
+    if cfg.resume is not None and OmegaConf.select(cfg, "callbacks.model_checkpoint") is not None:
+        # Continue writing into the resumed run's checkpoint dir: Lightning restores the best-checkpoint
+        # bookkeeping (best score, top-k) only when the directory is unchanged.
+        with open_dict(cfg):
+            cfg.callbacks.model_checkpoint.dirpath = str(pathlib.Path(cfg.resume).resolve().parent)
     throughput = Throughput()
     callbacks: list[L.Callback] = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(throughput)

@@ -1,0 +1,204 @@
+"""Real (tiny) training runs through ``train(cfg)`` and ``python -m pgnn.train``."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+import pgnn.train as train_mod
+from pgnn.errors import ConfigError
+from pgnn.modules import losses
+from pgnn.modules.dynamics_module import DynamicsModule, NonFiniteLossError
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+# 10 one-second trajectories (100 samples each): 7 train, 2 val, 1 test trajectory
+TINY_ENV = ["scenario.envs.flat_horizontal.n_trajectories=10", "scenario.envs.flat_horizontal.period_s=1"]
+QUIET = ["trainer.enable_progress_bar=false", "~callbacks.progress_bar"]
+
+
+@pytest.fixture(scope="session")
+def data_dir(tmp_path_factory):
+    os.environ.setdefault("MENAGERIE_ROOT", "/work/shared/menagerie")
+    return tmp_path_factory.mktemp("datasets")
+
+
+def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str):
+    with initialize(version_base="1.3", config_path="../conf"):
+        cfg = compose(
+            "train",
+            overrides=[
+                f"paths.data_dir={data_dir}",
+                f"paths.output_dir={out}",
+                f"output_dir={out}",
+                "trainer.max_epochs=2",
+                *TINY_ENV,
+                *QUIET,
+                *overrides,
+            ],
+            return_hydra_config=True,
+        )
+    HydraConfig().set_config(cfg)
+    return cfg
+
+
+def run(out, data_dir, *overrides):
+    return train_mod.train(make_cfg(out, data_dir, *overrides))
+
+
+@pytest.fixture(scope="module")
+def pgnn_run(tmp_path_factory, data_dir):
+    out = tmp_path_factory.mktemp("pgnn_run")
+    results, objects = run(out, data_dir, "seed=0")
+    return out, results, objects
+
+
+def test_run_writes_results_tensorboard_and_figure(pgnn_run):
+    out, results, _ = pgnn_run
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk == results
+    assert results["status"] == "ok" and results["scenario"] == "flat" and results["model"] == "pgnn"
+    assert results["lambda_schedule"]["name"] == "constant" and results["lambda_schedule"]["value"] == 50.0
+    assert results["seed"] == 0 and results["epochs_run"] == 2 and results["best_epoch"] in (0, 1)
+    assert set(results["dataset_hashes"]) == {"flat_horizontal"}
+    assert results["n_samples"] == {"train": 700, "val": 200, "test": 100}
+    assert results["throughput_samples_per_s"] > 0 and results["wall_time_s"] > 0
+    test = results["test"]
+    for key in ("mse", "mse_pooled", "mse_contact", "violation_rate", "violation_mean", "violation_rate_true"):
+        assert key in test
+    assert len(test["mse_per_joint"]) == 7 and test["n_trajectories"] == 1
+    assert test["mse"] == pytest.approx(test["mse_pooled"])  # a single test trajectory
+    assert 0.0 <= test["violation_rate"] <= 1.0 and test["violation_mean"] >= 0.0
+    assert (out / "test_trajectory.png").is_file()
+    events = list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert events
+    tags = set()
+    for event_file in events:
+        acc = EventAccumulator(str(event_file))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"]) | set(acc.Tags()["images"])
+    for tag in ("train/mse", "train/l_imp", "train/loss", "train/lambda", "val/mse", "val/violation_rate", "test/qdd"):
+        assert tag in tags, tags
+
+
+def test_same_seed_gives_identical_metrics(pgnn_run, tmp_path, data_dir):
+    _, first, _ = pgnn_run
+    again, _ = run(tmp_path / "again", data_dir, "seed=0")
+    assert again["test"] == first["test"] and again["best_val_mse"] == first["best_val_mse"]
+    other, _ = run(tmp_path / "other", data_dir, "seed=1")
+    assert other["test"]["mse"] != first["test"]["mse"]
+
+
+def test_checkpoint_is_usable_alone_in_physical_units(pgnn_run):
+    _, results, objects = pgnn_run
+    model = DynamicsModule.load(results["checkpoint"])
+    dm = objects["datamodule"]
+    test_rows = dm.parts["test"]
+    a = dm.datasets["flat_horizontal"].arrays
+    mask = torch.from_numpy(a["traj"]).long() == int(test_rows["traj"][0] % 1_000_000)
+    fields = {k: torch.from_numpy(a[k][mask.numpy()]).float() for k in ("q", "qd", "tau", "u", "phi")}
+    qdd = model.predict(**fields)
+    assert qdd.shape == (100, 7)
+    torch.testing.assert_close(qdd, objects["module"].test_outputs["qdd_pred"], rtol=1e-4, atol=1e-3)
+
+
+def test_ffnn_never_computes_the_penalty(tmp_path, data_dir, monkeypatch):
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the FFNN must not evaluate the penalty")
+
+    monkeypatch.setattr(losses, "impenetrability", forbidden)
+    monkeypatch.setattr(losses, "contact_penalty", forbidden)
+    results, _ = run(tmp_path, data_dir, "model=ffnn")
+    assert results["model"] == "ffnn" and results["penalty"]["used"] is False
+    assert results["test"]["violation_rate"] is not None  # still measured at test time
+
+
+def test_pgnn_does_compute_the_penalty(tmp_path, data_dir, monkeypatch):
+    calls = []
+    real = losses.impenetrability
+    monkeypatch.setattr(losses, "impenetrability", lambda **kw: calls.append(1) or real(**kw))
+    run(tmp_path, data_dir, "trainer.max_epochs=1")
+    assert len(calls) == 44  # one per training batch: ceil(700 / 16)
+
+
+def test_resume_from_last_checkpoint_matches_uninterrupted_run(tmp_path, data_dir):
+    straight, _ = run(tmp_path / "straight", data_dir, "trainer.max_epochs=3", "lambda_schedule=warm")
+    run(tmp_path / "part", data_dir, "trainer.max_epochs=1", "lambda_schedule=warm")
+    last = tmp_path / "part" / "checkpoints" / "last.ckpt"
+    resumed, objects = run(
+        tmp_path / "resumed", data_dir, "trainer.max_epochs=3", "lambda_schedule=warm", f"resume={last}"
+    )
+    assert resumed["resumed_from"] == str(last) and resumed["epochs_run"] == 3
+    assert objects["module"].lambda_imp == pytest.approx(500 * 0.9**2)  # the schedule continued at epoch 2
+    assert resumed["test"] == straight["test"]
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("lambda_schedule.value=-1", "lambda_schedule.value"),
+        ("callbacks.early_stopping.patience=-1", "callbacks.early_stopping.patience"),
+        ("data.batch_size=0", "data.batch_size"),
+        ("scenario.envs.flat_horizontal.n_trajectories=3", "empty test set"),
+        ("data.val_fraction=0", "empty val set"),
+        ("model.loss.penalty=l1", "model.loss.penalty"),
+        ("trainer.max_epochs=0", "trainer.max_epochs"),
+    ],
+)
+def test_bad_config_fails_before_training(tmp_path, override, key):
+    data = tmp_path / "no_data_needed"
+    with pytest.raises(ConfigError, match=key):
+        run(tmp_path / "out", data, override)
+    assert not data.exists()  # nothing was generated
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+@pytest.mark.parametrize("override", ["scenario=moon", "model=transformer", "lambda_schedule=lukewarm"])
+def test_unknown_group_choice_lists_the_options(override):
+    with (
+        pytest.raises((ConfigCompositionException, MissingConfigException), match="Available options"),
+        initialize(version_base="1.3", config_path="../conf"),
+    ):
+        compose("train", overrides=[override])
+
+
+def test_non_finite_loss_stops_with_epoch_and_step(tmp_path, data_dir, monkeypatch):
+    monkeypatch.setattr(losses, "mse", lambda pred, target: (pred * float("nan")).mean())
+    with pytest.raises(NonFiniteLossError, match=r"epoch 0, step 0"):
+        run(tmp_path, data_dir)
+    assert not (tmp_path / "results.json").exists()
+
+
+def _python_m(args, tmp_path, data_dir):
+    env = {**os.environ, "MENAGERIE_ROOT": os.environ.get("MENAGERIE_ROOT", "/work/shared/menagerie")}
+    return subprocess.run(
+        [sys.executable, "-m", "pgnn.train", *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_bad_config_on_the_command_line_is_one_message(tmp_path, data_dir):
+    proc = _python_m(["data.batch_size=0", f"paths.output_dir={tmp_path}"], tmp_path, data_dir)
+    assert proc.returncode == 2
+    assert "data.batch_size = 0 is invalid" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_multirun_of_two_jobs(tmp_path, data_dir):
+    args = ["-m", "seed=0,1", f"paths.data_dir={data_dir}", f"paths.output_dir={tmp_path}", "trainer.max_epochs=1"]
+    proc = _python_m([*args, *TINY_ENV, *QUIET], tmp_path, data_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    found = sorted(tmp_path.glob("multirun/*/flat/pgnn/constant/seed*_job*/results.json"))
+    assert len(found) == 2, proc.stderr[-3000:]
+    seeds = sorted(json.loads(p.read_text())["seed"] for p in found)
+    assert seeds == [0, 1]
