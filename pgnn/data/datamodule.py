@@ -2,6 +2,12 @@
 
 Everything lives in memory as tensors on the training device; a batch is a slice of a
 once-per-epoch shuffled copy, so there is no per-sample Python collation.
+
+Standardisation: all 25 inputs (q, qd, tau, u, phi) and the 7 targets are standardised with
+the training split's mean and std (paper 5.1: inputs at zero mean, unit variance), phi and u
+included, so the network sees one consistent scale; a column that is constant in training
+(e.g. u_x on a flat plane) is only centred. The penalty fields (phi, u, J_c, J̇_c q̇) stay in
+physical units, and L_IMP is computed on the de-standardised prediction.
 """
 
 from __future__ import annotations
