@@ -53,6 +53,7 @@ def check_config(cfg: DictConfig) -> None:
     """
     _int_at_least(cfg, "data.batch_size", 1)
     _int_at_least(cfg, "data.eval_batch_size", 1)
+    _int_at_least(cfg, "data.steps_per_block", 1)
     _int_at_least(cfg, "workers", 1)
     _int_at_least(cfg, "trainer.max_epochs", 1)
     if OmegaConf.select(cfg, "callbacks.early_stopping") is not None:
@@ -100,6 +101,7 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
         test_fraction=cfg.data.test_fraction,
         val_fraction=cfg.data.val_fraction,
         shuffle_seed=cfg.seed if cfg.seed is not None else 0,
+        steps_per_block=cfg.data.steps_per_block,
     )
 
 
@@ -144,6 +146,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         penalty=cfg.model.loss.penalty,
         second_order=cfg.model.loss.second_order,
         net_cfg=OmegaConf.to_container(cfg.model.net, resolve=True),
+        batch_size=cfg.data.batch_size,
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
 
@@ -153,11 +156,13 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         with open_dict(cfg):
             cfg.callbacks.model_checkpoint.dirpath = str(pathlib.Path(cfg.resume).resolve().parent)
     throughput = Throughput()
-    callbacks: list[L.Callback] = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    callbacks: list[L.Callback] = [
+        hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None
+    ]
     callbacks.append(throughput)
     if use_penalty:
         callbacks.append(LambdaScheduleCallback(schedule))
-    loggers = [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    loggers = [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.resume)
@@ -199,6 +204,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         "wall_time_s": time.perf_counter() - t_start,
         "train_time_s": throughput.seconds,
         "throughput_samples_per_s": throughput.samples_per_second,
+        "throughput_per_epoch": throughput.epoch_rates,
         "checkpoint": best_path,
         "test": test,
     }

@@ -27,3 +27,9 @@ def compose_generate(*overrides: str):
 def data_root(tmp_path_factory) -> pathlib.Path:
     """One dataset cache shared by the tests of a session (datasets are keyed by config hash)."""
     return tmp_path_factory.mktemp("datasets")
+
+
+@pytest.fixture(scope="session")
+def data_dir(data_root) -> pathlib.Path:
+    """Dataset cache for training tests (the same session cache)."""
+    return data_root

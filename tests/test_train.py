@@ -24,12 +24,6 @@ TINY_ENV = ["scenario.envs.flat_horizontal.n_trajectories=10", "scenario.envs.fl
 QUIET = ["trainer.enable_progress_bar=false", "~callbacks.progress_bar"]
 
 
-@pytest.fixture(scope="session")
-def data_dir(tmp_path_factory):
-    os.environ.setdefault("MENAGERIE_ROOT", "/work/shared/menagerie")
-    return tmp_path_factory.mktemp("datasets")
-
-
 def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str):
     with initialize(version_base="1.3", config_path="../conf"):
         cfg = compose(
@@ -177,7 +171,7 @@ def test_non_finite_loss_stops_with_epoch_and_step(tmp_path, data_dir, monkeypat
 
 
 def _python_m(args, tmp_path, data_dir):
-    env = {**os.environ, "MENAGERIE_ROOT": os.environ.get("MENAGERIE_ROOT", "/work/shared/menagerie")}
+    env = dict(os.environ)  # conftest points MENAGERIE_ROOT at the offline Menagerie
     return subprocess.run(
         [sys.executable, "-m", "pgnn.train", *args],
         cwd=tmp_path,

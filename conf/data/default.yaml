@@ -1,6 +1,7 @@
 # Trajectory split and batching (paper 5.2.2-5.2.3).
 batch_size: 16           # training batch (paper)
 eval_batch_size: 8192    # validation/test batch; changes speed only
+steps_per_block: 64      # training minibatches per Lightning step (stepped one by one); speed only
 split_seed: 0            # data seed: fixes each env's test trajectories whatever the training seed
 test_fraction: 0.1       # of each env's trajectories held out for testing (paper)
 val_fraction: 0.2        # of the remaining 90% used for validation (paper: 80:20)

@@ -14,19 +14,25 @@ class Throughput(L.Callback):
     def __init__(self) -> None:
         self.seconds = 0.0
         self.samples = 0
+        self.epoch_rates: list[float] = []  # samples/s of each epoch's training part
         self._t0: float | None = None
+        self._epoch_samples = 0
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._t0 = time.perf_counter()
+        self._epoch_samples = 0
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
         self.samples += int(batch["x"].shape[0])
+        self._epoch_samples += int(batch["x"].shape[0])
 
     def _stop(self, pl_module: L.LightningModule) -> None:
         if self._t0 is not None:
             if pl_module.device.type == "cuda":  # count queued kernels in this epoch's time
                 torch.cuda.synchronize(pl_module.device)
-            self.seconds += time.perf_counter() - self._t0
+            elapsed = time.perf_counter() - self._t0
+            self.seconds += elapsed
+            self.epoch_rates.append(self._epoch_samples / elapsed if elapsed > 0 else float("nan"))
             self._t0 = None
 
     def on_validation_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

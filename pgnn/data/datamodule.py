@@ -97,6 +97,8 @@ class ContactDataModule(L.LightningDataModule):
         test_fraction: Share of each environment's trajectories held out for testing.
         val_fraction: Share of the remaining trajectories used for validation.
         shuffle_seed: Seed of the per-epoch shuffling (the training seed).
+        steps_per_block: Training minibatches handed to the module at once (it steps through
+            them one by one); amortises the per-step framework cost, changes no result.
     """
 
     def __init__(
@@ -113,9 +115,14 @@ class ContactDataModule(L.LightningDataModule):
         test_fraction: float = 0.1,
         val_fraction: float = 0.2,
         shuffle_seed: int = 0,
+        steps_per_block: int = 1,
     ) -> None:
         super().__init__()
-        for key, value in (("data.batch_size", batch_size), ("data.eval_batch_size", eval_batch_size)):
+        for key, value in (
+            ("data.batch_size", batch_size),
+            ("data.eval_batch_size", eval_batch_size),
+            ("data.steps_per_block", steps_per_block),
+        ):
             if int(value) != value or value < 1:
                 raise ConfigError(f"{key} = {value} is invalid: must be an integer >= 1")
         if workers is None or int(workers) < 1:
@@ -135,6 +142,7 @@ class ContactDataModule(L.LightningDataModule):
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size)
         self.shuffle_seed = int(shuffle_seed)
+        self.steps_per_block = int(steps_per_block)
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
         self.splits: dict[str, Split] = {}
@@ -218,7 +226,7 @@ class ContactDataModule(L.LightningDataModule):
         return TensorBatches(tensors, batch_size=batch_size, shuffle=shuffle, seed=self.shuffle_seed, epoch_fn=epoch_fn)
 
     def train_dataloader(self) -> TensorBatches:
-        return self._batches("train", batch_size=self.batch_size, shuffle=True)
+        return self._batches("train", batch_size=self.batch_size * self.steps_per_block, shuffle=True)
 
     def val_dataloader(self) -> TensorBatches:
         return self._batches("val", batch_size=self.eval_batch_size, shuffle=False)

@@ -13,10 +13,13 @@ from collections.abc import Callable
 import hydra
 import lightning.pytorch as L
 import torch
+from lightning.pytorch.strategies import SingleDeviceStrategy
 from torch import Tensor, nn
 
 from pgnn.modules import losses
 from pgnn.modules.normaliser import Normaliser
+
+_PLAIN_BACKWARD_PRECISIONS = {"32-true", "64-true", "16-true", "bf16-true", "bf16-mixed"}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -34,6 +37,7 @@ class DynamicsModule(L.LightningModule):
         penalty: ``"hinge"`` or ``"squared_hinge"``.
         second_order: Include ``uᵀ J̇_c q̇`` in the constraint.
         net_cfg: The network's Hydra config (``_target_`` node), kept so ``load`` can rebuild it.
+        batch_size: Samples per optimiser step (paper: 16); training blocks are cut into slices of it.
     """
 
     def __init__(
@@ -46,8 +50,10 @@ class DynamicsModule(L.LightningModule):
         penalty: str = "hinge",
         second_order: bool = False,
         net_cfg: dict | None = None,
+        batch_size: int = 16,
     ) -> None:
         super().__init__()
+        self.automatic_optimization = False  # training_step runs several optimiser steps per block
         if penalty not in losses.PENALTIES:
             raise ValueError(f"penalty = {penalty!r} is not one of {losses.PENALTIES}")
         self.save_hyperparameters(ignore=["net", "optimizer"])
@@ -60,6 +66,9 @@ class DynamicsModule(L.LightningModule):
         self.second_order = second_order
         self._sums: dict[str, Tensor] = {}
         self._bad_step: Tensor | None = None
+        self._epoch_steps = 0
+        self._plain_backward = False
+        self.batch_size = int(batch_size)
         self._train_n = 0
         self._epoch_start_step = 0
         self._test_batches: list[dict[str, Tensor]] = []
@@ -119,36 +128,80 @@ class DynamicsModule(L.LightningModule):
 
     # ---- training -------------------------------------------------------------------------
 
+    def on_fit_start(self) -> None:
+        # Lightning's manual_backward dispatches backward hooks to every callback, which costs
+        # as much as the step itself for this small network. On one device without gradient
+        # scaling (no AMP 16-mixed, no DDP) it does nothing loss.backward() does not, and no
+        # pgnn callback uses those hooks, so the plain call is used there.
+        self._plain_backward = (
+            isinstance(self.trainer.strategy, SingleDeviceStrategy)
+            and str(self.trainer.precision) in _PLAIN_BACKWARD_PRECISIONS
+        )
+
     def on_train_epoch_start(self) -> None:
         self._train_n = 0
+        self._epoch_steps = 0
         self._epoch_start_step = self.global_step
         self._bad_step = None
 
-    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
-        pred = self(batch["x"])
-        mse = losses.mse(pred, batch["y"])
-        n = pred.shape[0]  # a Python int: scaling by it needs no host-to-device copy
-        loss = mse
+    def training_step(self, block: dict[str, Tensor], block_idx: int) -> None:
+        """Optimiser steps on consecutive ``batch_size`` slices of ``block`` (paper: 16 samples a step).
+
+        A block holds several minibatches so that Lightning's per-step bookkeeping runs once
+        per block, not once per optimiser step; the sequence of minibatches and updates is
+        the same as feeding the minibatches one by one. Per-step losses are only collected
+        (detached views); sums and the non-finite check happen once per block, on the device.
+        """
+        optimizer = self.optimizers()
+        rows = block["x"].shape[0]
+        collected: dict[str, list[Tensor]] = {"train/mse": [], "train/loss": []}
         if self.use_penalty:
-            l_imp = losses.impenetrability(
-                qdd=self.normaliser.denormalise_y(pred),
-                u=batch["u"],
-                jc=batch["jc"],
-                phi=batch["phi"],
-                jdot_qd=batch["jdot_qd"],
-                second_order=self.second_order,
-                penalty=self.penalty,
-            )
-            loss = mse + self.lambda_imp * l_imp
-            self._add("train/l_imp", l_imp * n)
-        self._add("train/mse", mse * n)
-        self._add("train/loss", loss * n)
-        self._train_n += n
-        # Remember the first non-finite step on the device (no host sync); checked at epoch end.
+            collected["train/l_imp"] = []
+        sizes = []
+        for start in range(0, rows, self.batch_size):
+            batch = {k: v[start : start + self.batch_size] for k, v in block.items()}
+            terms = self._train_loss(batch)
+            optimizer.zero_grad(set_to_none=True)
+            if self._plain_backward:
+                terms["train/loss"].backward()
+            else:
+                self.manual_backward(terms["train/loss"])
+            optimizer.step()
+            for key, value in terms.items():
+                collected[key].append(value.detach())
+            sizes.append(batch["x"].shape[0])
+        weights = torch.tensor(sizes, dtype=block["x"].dtype, device=block["x"].device)
+        stacked = {key: torch.stack(values) for key, values in collected.items()}
+        for key, values in stacked.items():
+            self._add(key, (values * weights).sum())
+        self._train_n += rows
+        self._flag_non_finite(stacked["train/loss"])
+        self._epoch_steps += len(sizes)
+
+    def _train_loss(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The minibatch's loss terms: ``train/mse``, ``train/loss`` and, with the penalty, ``train/l_imp``."""
+        pred = self.net(batch["x"])  # the network directly: one module call less per step
+        mse = losses.mse(pred, batch["y"])
+        if not self.use_penalty:
+            return {"train/mse": mse, "train/loss": mse}
+        l_imp = losses.impenetrability(
+            qdd=self.normaliser.denormalise_y(pred),
+            u=batch["u"],
+            jc=batch["jc"],
+            phi=batch["phi"],
+            jdot_qd=batch["jdot_qd"],
+            second_order=self.second_order,
+            penalty=self.penalty,
+        )
+        return {"train/mse": mse, "train/l_imp": l_imp, "train/loss": mse + self.lambda_imp * l_imp}
+
+    def _flag_non_finite(self, step_losses: Tensor) -> None:
+        """Remember (on the device, no host sync) the first step of the epoch whose loss is not finite."""
+        bad = ~torch.isfinite(step_losses)
+        first = torch.where(bad.any(), bad.to(torch.int64).argmax() + self._epoch_steps, -1)
         if self._bad_step is None:
-            self._bad_step = torch.full((), -1, dtype=torch.long, device=loss.device)
-        self._bad_step = torch.where(~torch.isfinite(loss) & (self._bad_step < 0), batch_idx, self._bad_step)
-        return loss
+            self._bad_step = torch.full((), -1, dtype=torch.long, device=step_losses.device)
+        self._bad_step = torch.where(self._bad_step < 0, first, self._bad_step)
 
     def on_train_epoch_end(self) -> None:
         sums = self._take("train/")

@@ -1,0 +1,122 @@
+"""Benchmarks: ``python -m pgnn.bench [--quick]``.
+
+Measures, in one process: pgnn's training throughput (its DataModule, LightningModule,
+callbacks and TensorBoard logger, as in a normal run) against a minimal PyTorch loop on
+the same data for ``model=pgnn`` and ``model=ffnn``; data generation (control steps per
+second and seconds per environment for 1 and 2 workers) against MuJoCo's bare
+``mj_step``; and the peak memory of a training run. Prints a table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import pathlib
+import platform
+import sys
+import tempfile
+
+import torch
+
+from pgnn.errors import ConfigError
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m pgnn.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: checks the benchmark runs (CI)")
+    parser.add_argument("--env", default="flat_horizontal", help="environment to time (default flat_horizontal)")
+    parser.add_argument("--trajectories", type=_positive_int, default=None, help="trajectories per env (default 60)")
+    parser.add_argument("--epochs", type=_positive_int, default=None, help="training epochs timed (default 3)")
+    parser.add_argument("--steps", type=_positive_int, default=None, help="mj_step calls timed (default 20000)")
+    parser.add_argument("--workers", type=_positive_int, nargs="+", default=[1, 2], help="generation workers")
+    parser.add_argument("--skip", choices=("training", "generation", "memory"), nargs="*", default=[])
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="JSON file (default outputs/bench/...)")
+    parser.add_argument("--data-dir", type=pathlib.Path, default=None, help="dataset cache for the training part")
+    return parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from pgnn.benchmarks import generation, training
+
+    trajectories = args.trajectories or (6 if args.quick else 60)
+    period = 1 if args.quick else 10
+    epochs = args.epochs or (1 if args.quick else 3)
+    steps = args.steps or (2000 if args.quick else 20000)
+    env_override = [f"env.n_trajectories={trajectories}", f"env.period_s={period}"]
+    scenario = {"flat_horizontal": "flat", "incline_horizontal": "incline"}.get(args.env)
+    if scenario is None:
+        raise ConfigError(f"--env {args.env!r} is invalid: allowed flat_horizontal or incline_horizontal")
+    data_dir = args.data_dir or pathlib.Path("outputs/datasets")
+    train_overrides = [
+        f"scenario={scenario}",
+        f"scenario.envs.{args.env}.n_trajectories={trajectories}",
+        f"scenario.envs.{args.env}.period_s={period}",
+        f"paths.data_dir={data_dir}",
+    ]
+    result: dict = {
+        "when": datetime.datetime.now().isoformat(timespec="seconds"),
+        "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpu": platform.processor()},
+        "sizes": {"env": args.env, "trajectories": trajectories, "period_s": period, "epochs": epochs},
+    }
+    if "training" not in args.skip:
+        with tempfile.TemporaryDirectory(prefix="pgnn-bench-") as tmp:
+            result["training"] = training.compare(train_overrides, epochs=epochs, output_dir=pathlib.Path(tmp))
+    if "memory" not in args.skip:
+        result["peak_memory_mb"] = training.peak_memory_mb([*train_overrides, "trainer.max_epochs=1"])
+    if "generation" not in args.skip:
+        env_cfg = generation.compose_env(args.env, env_override)
+        result["generation"] = {
+            "mj_step_per_s": generation.mj_step_rate(env_cfg, steps=steps),
+            **{f"workers_{w}": generation.generation_rate(env_cfg, workers=w) for w in args.workers},
+        }
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = []
+    if "training" in result:
+        lines += [
+            "training (samples/s, batch 16, 1 thread)",
+            f"{'model':8} {'pgnn':>10} {'bare loop':>10} {'ratio':>7}",
+        ]
+        for model, row in result["training"].items():
+            lines.append(
+                f"{model:8} {row['pgnn_samples_per_s']:10.0f} {row['bare_samples_per_s']:10.0f} {row['ratio']:7.3f}"
+            )
+    if "peak_memory_mb" in result:
+        lines.append(f"peak memory of a training run: {result['peak_memory_mb']:.0f} MB")
+    if "generation" in result:
+        gen = result["generation"]
+        lines += ["", f"generation of {result['sizes']['env']} ({result['sizes']['trajectories']} trajectories)"]
+        lines.append(f"  MuJoCo mj_step alone: {gen['mj_step_per_s']:.0f} steps/s")
+        for key, row in gen.items():
+            if key.startswith("workers_"):
+                rate = row["control_steps_per_s"]
+                lines.append(f"  {key.replace('_', ' = ')}: {row['seconds']:.2f} s, {rate:.0f} control steps/s")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    try:
+        result = run(args)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    out = args.out or pathlib.Path("outputs/bench") / f"bench-{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(format_table(result))
+    print(out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Turn sweeps into the paper's tables: ``python -m pgnn.report <sweep dir> [<sweep dir> ...]``.
+
+Reads every results.json under the directories and writes REPORT.md, results.csv and
+PNG figures into ``--out`` (default: the first directory). The report's path is the
+last line printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+from pgnn.errors import ConfigError
+from pgnn.reporting.collect import collect
+from pgnn.reporting.figures import ablation_plots, table_bars
+from pgnn.reporting.markdown import report_markdown, results_csv
+from pgnn.reporting.tables import PAPER_TABLE1, PAPER_TABLE2, TABLE1_SCENARIOS, TABLE2_SCENARIOS, group
+
+
+def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> pathlib.Path:
+    """Write REPORT.md, results.csv and figures; returns the path of REPORT.md."""
+    sweep = collect(directories)
+    out = out or directories[0]
+    out.mkdir(parents=True, exist_ok=True)
+    cells = group(sweep.runs)
+    figures = []
+    for name, scenarios, paper, title in (
+        ("table1.png", TABLE1_SCENARIOS, PAPER_TABLE1, "Table 1: average test MSE"),
+        ("table2.png", TABLE2_SCENARIOS, PAPER_TABLE2, "Table 2: generalisation to another normal"),
+    ):
+        if any(c.scenario in scenarios for c in cells):
+            table_bars(cells, scenarios, paper, title, out / name)
+            figures.append(name)
+    if len({c.schedule for c in cells if c.model == "pgnn"}) > 1:
+        figures += [p.name for p in ablation_plots(cells, out)]
+    (out / "results.csv").write_text(results_csv(sweep))
+    path = out / "REPORT.md"
+    path.write_text(report_markdown(sweep, cells, directories, figures))
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m pgnn.report", description=__doc__.splitlines()[0])
+    parser.add_argument("directories", nargs="+", type=pathlib.Path, help="sweep or run directories")
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="where to write (default: first directory)")
+    args = parser.parse_args(argv)
+    try:
+        path = report(args.directories, args.out)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(path)
+
+
+if __name__ == "__main__":
+    main()

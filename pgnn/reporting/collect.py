@@ -1,0 +1,140 @@
+"""Finding a sweep's runs: every results.json, every job that started but left none, and what was expected."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import re
+
+from omegaconf import OmegaConf
+
+from pgnn.errors import ConfigError
+
+RESULTS_FILE = "results.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One finished job: its directory and its results.json."""
+
+    path: pathlib.Path
+    results: dict
+
+    @property
+    def scenario(self) -> str:
+        return self.results["scenario"]
+
+    @property
+    def model(self) -> str:
+        return self.results["model"]
+
+    @property
+    def seed(self) -> int | None:
+        return self.results["seed"]
+
+    @property
+    def schedule(self) -> str:
+        """The λ schedule and its parameters, e.g. ``constant(value=50.0)``; ``-`` without a penalty."""
+        if not self.results["penalty"]["used"]:
+            return "-"
+        params = {k: v for k, v in self.results["lambda_schedule"].items() if k not in ("name", "_target_")}
+        inner = ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
+        return f"{self.results['lambda_schedule']['name']}({inner})"
+
+
+@dataclasses.dataclass(frozen=True)
+class Unfinished:
+    """A job that started but has no (usable) results.json: killed, failed or still running."""
+
+    path: pathlib.Path
+    scenario: str | None
+    model: str | None
+    seed: int | None
+
+    @classmethod
+    def from_job_dir(cls, path: pathlib.Path) -> Unfinished:
+        cfg = OmegaConf.load(path / ".hydra" / "config.yaml")
+        return cls(
+            path=path,
+            scenario=OmegaConf.select(cfg, "scenario.name"),
+            model=OmegaConf.select(cfg, "model.name"),
+            seed=OmegaConf.select(cfg, "seed"),
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """What a set of directories holds: finished runs, jobs without a result, and expected job counts."""
+
+    runs: list[Run]
+    unfinished: list[Unfinished]  # jobs that started (they have a .hydra config) but left no results.json
+    expected_jobs: int | None  # from the sweeps' multirun.yaml, when every directory has one
+    skipped: list[str]  # results.json files that could not be used, with the reason
+
+
+def collect(directories: list[pathlib.Path]) -> Sweep:
+    """Read every results.json under ``directories``.
+
+    Raises:
+        ConfigError: a directory does not exist or holds no results.json at all.
+    """
+    runs, unfinished, skipped = [], [], []
+    expected: list[int | None] = []
+    for root in directories:
+        if not root.is_dir():
+            raise ConfigError(f"report directory {str(root)!r} does not exist")
+        found = sorted(root.rglob(RESULTS_FILE))
+        for path in found:
+            try:
+                results = json.loads(path.read_text())
+                if results.get("status") != "ok" or "test" not in results:
+                    raise ValueError(f"status {results.get('status')!r}")
+                runs.append(Run(path=path.parent, results=results))
+            except (ValueError, KeyError, TypeError) as err:
+                skipped.append(f"{path}: {err}")
+        finished = {r.path for r in runs}
+        unfinished += [
+            Unfinished.from_job_dir(cfg.parent.parent)
+            for cfg in sorted(root.rglob(".hydra/config.yaml"))
+            if cfg.parent.parent not in finished
+        ]
+        expected += [_expected_jobs(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
+    if not runs and not unfinished:
+        raise ConfigError(
+            f"no results.json under {', '.join(map(str, directories))}: give sweep or run directories "
+            "written by python -m pgnn.train"
+        )
+    total = None if any(e is None for e in expected) else sum(expected)
+    return Sweep(runs=runs, unfinished=unfinished, expected_jobs=total, skipped=skipped)
+
+
+def _expected_jobs(multirun_yaml: pathlib.Path) -> int | None:
+    """Number of jobs of a Hydra sweep, from its sweeper params and comma-separated overrides."""
+    cfg = OmegaConf.load(multirun_yaml)
+    choices: dict[str, int] = {}
+    for key, value in (OmegaConf.select(cfg, "hydra.sweeper.params") or {}).items():
+        choices[key] = len(_split_choices(str(value)))
+    for override in OmegaConf.select(cfg, "hydra.overrides.task") or []:
+        key, _, value = str(override).partition("=")
+        choices[key.lstrip("+~")] = len(_split_choices(value))
+    return math.prod(choices.values()) if choices else None
+
+
+def _split_choices(value: str) -> list[str]:
+    """``a,b,[1,2]`` -> ``['a', 'b', '[1,2]']`` (commas inside brackets or quotes do not split)."""
+    if re.match(r"^\w+\(", value):  # range(...), choice(...), ...: one job per element is not knowable here
+        return [value]
+    parts, depth, current = [], 0, ""
+    for ch in value:
+        if ch in "[({":
+            depth += 1
+        elif ch in "])}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += ch
+    return [*parts, current]

@@ -1,0 +1,108 @@
+"""Report figures: grouped bars for the paper's tables, and the λ-ablation plots."""
+
+from __future__ import annotations
+
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from pgnn.reporting.tables import SCENARIO_LABELS, Cell, main_cell
+
+
+def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title: str, path: pathlib.Path) -> None:
+    """Ours (mean ± std over seeds) beside the paper's value, per scenario and model."""
+    series = [
+        ("ffnn", "ours", "#8c8c8c"),
+        ("pgnn", "ours", "#d95f02"),
+        ("ffnn", "paper", "#cccccc"),
+        ("pgnn", "paper", "#fdb863"),
+    ]
+    width = 0.2
+    fig, ax = plt.subplots(figsize=(1.8 + 2.2 * len(scenarios), 3.6))
+    x = np.arange(len(scenarios))
+    for k, (model, source, colour) in enumerate(series):
+        means, errs = [], []
+        for scenario in scenarios:
+            if source == "paper":
+                means.append(paper.get((scenario, model), np.nan))
+                errs.append(0.0)
+            else:
+                cell = main_cell(cells, scenario, model)
+                stat = cell.metrics["mse"] if cell else None
+                means.append(stat.mean if stat and stat.mean is not None else np.nan)
+                errs.append(stat.std if stat and stat.std is not None else 0.0)
+        label = f"{model.upper()} ({source})"
+        ax.bar(x + (k - 1.5) * width, means, width, yerr=errs, capsize=3, color=colour, label=label)
+    ax.set_xticks(x, [SCENARIO_LABELS.get(s, s) for s in scenarios])
+    ax.set_ylabel("average test MSE (standardised)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.Path]:
+    """Test MSE against λ per schedule, and MSE against violation rate (the trade-off)."""
+    pgnn = [c for c in cells if c.model == "pgnn"]
+    scenarios = sorted({c.scenario for c in pgnn})
+    paths = []
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.4), squeeze=False)
+    for ax, scenario in zip(axes[0], scenarios, strict=True):
+        by_schedule: dict[str, list[tuple[float, Cell]]] = {}
+        for cell in (c for c in pgnn if c.scenario == scenario):
+            name, magnitude = schedule_magnitude(cell.schedule)
+            by_schedule.setdefault(name, []).append((magnitude, cell))
+        for name, points in sorted(by_schedule.items()):
+            points.sort(key=lambda p: p[0])
+            ax.errorbar(
+                [p[0] for p in points],
+                [p[1].metrics["mse"].mean for p in points],
+                yerr=[p[1].metrics["mse"].std for p in points],
+                marker="o",
+                capsize=3,
+                label=name,
+            )
+        ffnn = main_cell(cells, scenario, "ffnn")
+        if ffnn and ffnn.metrics["mse"].mean is not None:
+            ax.axhline(ffnn.metrics["mse"].mean, color="grey", linestyle="--", label="FFNN")
+        ax.set_xscale("log")
+        ax.set_xlabel("λ")
+        ax.set_ylabel("average test MSE")
+        ax.set_title(SCENARIO_LABELS.get(scenario, scenario))
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(directory / "ablation_mse_vs_lambda.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(4.8, 3.8))
+    for cell in cells:
+        rate, mse = cell.metrics["violation_rate"].mean, cell.metrics["mse"].mean
+        if rate is None or mse is None:
+            continue
+        marker = {"ffnn": "s"}.get(cell.model, "o")
+        ax.scatter(rate, mse, marker=marker, label=f"{cell.scenario} {cell.model} {cell.schedule}", s=25)
+    ax.set_xlabel("violation rate (in-contact test samples with uᵀJq̈̂ < 0)")
+    ax.set_ylabel("average test MSE")
+    ax.set_title("accuracy vs physical consistency")
+    ax.legend(fontsize=5, loc="best")
+    fig.tight_layout()
+    paths.append(directory / "ablation_tradeoff.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def schedule_magnitude(schedule: str) -> tuple[str, float]:
+    """``constant(value=50.0)`` -> ``('constant', 50.0)``; the λ a schedule settles at (``floor`` or ``value``)."""
+    name, _, inner = schedule.partition("(")
+    params = dict(p.split("=", 1) for p in inner.rstrip(")").split(", ") if "=" in p)
+    for key in ("value", "floor"):
+        if key in params:
+            return name, float(params[key])
+    return name, float("nan")

@@ -1,0 +1,107 @@
+"""Aggregating runs into the paper's tables: mean ± std over seeds, paired FFNN/PGNN ratios."""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+from collections import defaultdict
+
+from pgnn.reporting.collect import Run
+
+# Average test MSE (standardised units) from the paper, (scenario, model) -> value.
+PAPER_TABLE1 = {
+    ("flat", "ffnn"): 1.744,
+    ("flat", "pgnn"): 0.221,
+    ("incline", "ffnn"): 4.880,
+    ("incline", "pgnn"): 0.274,
+    ("all", "ffnn"): 2.658,
+    ("all", "pgnn"): 1.406,
+}
+PAPER_TABLE2 = {
+    ("flat_to_incline", "ffnn"): 5.633,
+    ("flat_to_incline", "pgnn"): 1.318,
+    ("incline_to_flat", "ffnn"): 2.497,
+    ("incline_to_flat", "pgnn"): 0.529,
+}
+TABLE1_SCENARIOS = ("flat", "incline", "all")
+TABLE2_SCENARIOS = ("flat_to_incline", "incline_to_flat")
+SCENARIO_LABELS = {
+    "flat": "Flat plane",
+    "incline": "45° plane",
+    "all": "All data",
+    "flat_to_incline": "Flat → 45°",
+    "incline_to_flat": "45° → flat",
+}
+METRICS = ("mse", "mse_contact", "mse_free", "violation_rate", "violation_rate_true", "violation_mean")
+
+
+@dataclasses.dataclass(frozen=True)
+class Stat:
+    """Mean and sample standard deviation (ddof = 1; 0 for a single value) over seeds."""
+
+    mean: float | None
+    std: float | None
+    n: int
+
+    @classmethod
+    def of(cls, values: list[float | None]) -> Stat:
+        values = [v for v in values if v is not None]
+        if not values:
+            return cls(None, None, 0)
+        return cls(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values))
+
+    def format(self, digits: int = 3) -> str:
+        if self.mean is None:
+            return "—"
+        return f"{self.mean:.{digits}f} ± {self.std:.{digits}f}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One (scenario, model, λ schedule) group of runs."""
+
+    scenario: str
+    model: str
+    schedule: str
+    seeds: list[int | None]
+    metrics: dict[str, Stat]
+
+
+def group(runs: list[Run]) -> list[Cell]:
+    """Runs grouped by scenario, model and λ schedule, with every metric aggregated over seeds."""
+    groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[(run.scenario, run.model, run.schedule)].append(run)
+    cells = []
+    for (scenario, model, schedule), members in sorted(groups.items()):
+        members.sort(key=lambda r: (r.seed is None, r.seed))
+        metrics = {m: Stat.of([r.results["test"].get(m) for r in members]) for m in METRICS}
+        cells.append(Cell(scenario, model, schedule, [r.seed for r in members], metrics))
+    return cells
+
+
+def paired_ratio(runs: list[Run], scenario: str, pgnn_schedule: str | None = None) -> Stat:
+    """FFNN test MSE / PGNN test MSE, seed by seed, over the seeds both models finished.
+
+    ``pgnn_schedule`` picks one PGNN schedule when a sweep has several; by default the
+    paper's (constant λ = 50) when present, else the most common one for the scenario.
+    """
+    ffnn = {r.seed: r.results["test"]["mse"] for r in runs if r.scenario == scenario and r.model == "ffnn"}
+    pgnn_runs = [r for r in runs if r.scenario == scenario and r.model == "pgnn"]
+    if pgnn_schedule is None and pgnn_runs:
+        schedules = [r.schedule for r in pgnn_runs]
+        pgnn_schedule = PAPER_SCHEDULE if PAPER_SCHEDULE in schedules else max(set(schedules), key=schedules.count)
+    pgnn = {r.seed: r.results["test"]["mse"] for r in pgnn_runs if r.schedule == pgnn_schedule}
+    return Stat.of([ffnn[s] / pgnn[s] for s in sorted(set(ffnn) & set(pgnn), key=str) if pgnn[s] > 0])
+
+
+PAPER_SCHEDULE = "constant(value=50.0)"  # the paper's PGNN: λ = 50 for all epochs
+
+
+def main_cell(cells: list[Cell], scenario: str, model: str) -> Cell | None:
+    """The cell of a table row: the paper's λ schedule for PGNN when present, else the one with most seeds."""
+    matching = [c for c in cells if c.scenario == scenario and c.model == model]
+    paper = [c for c in matching if c.schedule == PAPER_SCHEDULE]
+    if paper:
+        return paper[0]
+    return max(matching, key=lambda c: len(c.seeds)) if matching else None

@@ -1,0 +1,73 @@
+"""``python -m pgnn.report`` on a real (tiny) sweep: tables beside the paper, CSV, figures, completeness."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO
+from test_train import QUIET, TINY_ENV
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, data_dir):
+    out = tmp_path_factory.mktemp("sweep")
+    args = ["-m", "model=ffnn,pgnn", "seed=0,1", f"paths.data_dir={data_dir}", f"paths.output_dir={out}"]
+    done = subprocess.run(
+        [sys.executable, "-m", "pgnn.train", *args, "trainer.max_epochs=1", *TINY_ENV, *QUIET],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    (root,) = (out / "multirun").iterdir()
+    return root
+
+
+def _report(*args) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pgnn.report", *map(str, args)], cwd=REPO, capture_output=True, text=True
+    )
+
+
+def test_report_tables_csv_and_figures(sweep, tmp_path):
+    done = _report(sweep, "--out", tmp_path)
+    assert done.returncode == 0, done.stderr
+    report = tmp_path / "REPORT.md"
+    assert done.stdout.strip().splitlines()[-1] == str(report)
+    text = report.read_text()
+    assert "4 of 4 expected jobs finished: complete." in text
+    assert "| Flat plane | FFNN |" in text and "| 1.744 |" in text  # ours beside the paper's
+    assert "| Flat plane | PGNN |" in text and "| 0.221 |" in text
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert sorted((r["model"], r["seed"]) for r in rows) == [("ffnn", "0"), ("ffnn", "1"), ("pgnn", "0"), ("pgnn", "1")]
+    ffnn = [float(r["mse"]) for r in rows if r["model"] == "ffnn"]
+    mean = sum(ffnn) / 2
+    assert f"{mean:.3f} ± " in text  # the table's mean is the mean over the seeds in the CSV
+    assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_missing_job_is_reported_incomplete_not_averaged(sweep, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(sweep, copy)
+    (missing,) = copy.glob("flat/pgnn/constant/seed1_job*/results.json")
+    missing.unlink()
+    done = _report(copy)
+    assert done.returncode == 0, done.stderr
+    text = (copy / "REPORT.md").read_text()
+    assert "3 of 4 expected jobs finished: **INCOMPLETE**" in text
+    assert "started but left no results.json" in text and "(flat, pgnn, seed 1)" in text
+    pgnn_row = next(line for line in text.splitlines() if line.startswith("| Flat plane | PGNN |"))
+    assert "1 of 2 (**incomplete**)" in pgnn_row
+
+
+def test_report_on_a_directory_without_results_fails_clearly(tmp_path):
+    done = _report(tmp_path)
+    assert done.returncode == 2 and "no results.json under" in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "REPORT.md").exists()
+    done = _report(tmp_path / "nope")
+    assert done.returncode == 2 and "does not exist" in done.stderr
