@@ -11,3 +11,11 @@ class IKError(ConfigError):
 
 class MenagerieUnavailable(RuntimeError):
     """The Menagerie Panda model could not be found or downloaded."""
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint file is missing, truncated or not a pgnn checkpoint; the message names the file."""
+
+
+class NonFiniteLossError(RuntimeError):
+    """The training loss became NaN or infinite; the message names the epoch and step."""

@@ -8,11 +8,13 @@ thin Hydra entry point. A run leaves TensorBoard logs, checkpoints, a test figur
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import math
 import os
 import pathlib
 import secrets
+import shutil
 import sys
 import time
 from typing import Any
@@ -23,14 +25,50 @@ import torch
 from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from pgnn.atomic import write_json_atomic
 from pgnn.callbacks.lambda_schedule import LambdaScheduleCallback
 from pgnn.callbacks.throughput import Throughput
 from pgnn.data.datamodule import ContactDataModule
-from pgnn.errors import ConfigError
+from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
-from pgnn.modules.dynamics_module import DynamicsModule, NonFiniteLossError
+from pgnn.modules.checkpoint import read_checkpoint
+from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.reporting.collect import RESULTS_FORMAT_VERSION
 
 RESULTS_FILE = "results.json"
+ATTEMPT_FILE = "attempt.json"  # the config hash of a run that started here, for resuming a killed sweep
+_NOT_RESULT_SETTINGS = ("hydra", "output_dir", "resume", "workers", "paths")  # where/how, not what
+
+
+def run_config_hash(cfg: DictConfig) -> str:
+    """Hash of everything that determines a run's result (not where it writes, nor how data is generated)."""
+    resolved = {
+        key: OmegaConf.to_container(cfg[key], resolve=True) if OmegaConf.is_config(cfg[key]) else cfg[key]
+        for key in cfg
+        if key not in _NOT_RESULT_SETTINGS
+    }
+    return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def finished_results(out_dir: pathlib.Path, config_hash: str) -> dict | None:
+    """The results of a run that already finished in ``out_dir`` with the same config, else None."""
+    try:
+        results = json.loads((out_dir / RESULTS_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    same = results.get("config_hash") == config_hash and results.get("format_version") == RESULTS_FORMAT_VERSION
+    return results if same and results.get("status") == "ok" else None
+
+
+def previous_attempt(out_dir: pathlib.Path, config_hash: str) -> str | None:
+    """``last.ckpt`` of an interrupted attempt of the same config in ``out_dir`` (a killed sweep job)."""
+    try:
+        attempt = json.loads((out_dir / ATTEMPT_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    last = out_dir / "checkpoints" / "last.ckpt"
+    return str(last) if attempt.get("config_hash") == config_hash and last.is_file() else None
+
 
 # One id per process, so every resolution of hydra.run.dir / sweep.dir agrees.
 _RUN_ID = f"{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}_{os.getpid()}{secrets.token_hex(2)}"
@@ -121,11 +159,18 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     if cfg.get("torch_threads") is not None:
         torch.set_num_threads(cfg.torch_threads)
     out_dir = pathlib.Path(cfg.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.resume is not None and not pathlib.Path(cfg.resume).is_file():
-        raise ConfigError(f"resume = {cfg.resume!r} is invalid: not a checkpoint file")
+    config_hash = run_config_hash(cfg)
+    finished = finished_results(out_dir, config_hash)
+    if finished is not None:
+        print(f"skipping {out_dir}: it already finished with this config", file=sys.stderr)
+        return finished, {}
+    resume = cfg.resume if cfg.resume is not None else previous_attempt(out_dir, config_hash)
+    if resume is not None:
+        read_checkpoint(resume)  # a missing or truncated file fails here, naming it
 
     datamodule = build_datamodule(cfg)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out_dir / ATTEMPT_FILE, {"config_hash": config_hash})
     datamodule.setup("fit")  # loads or generates the data; the module needs the train statistics
     in_dim = datamodule.parts["train"]["x"].shape[1]
     out_dim = datamodule.parts["train"]["y"].shape[1]
@@ -150,11 +195,11 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
 
-    if cfg.resume is not None and OmegaConf.select(cfg, "callbacks.model_checkpoint") is not None:
+    if resume is not None and OmegaConf.select(cfg, "callbacks.model_checkpoint") is not None:
         # Continue writing into the resumed run's checkpoint dir: Lightning restores the best-checkpoint
         # bookkeeping (best score, top-k) only when the directory is unchanged.
         with open_dict(cfg):
-            cfg.callbacks.model_checkpoint.dirpath = str(pathlib.Path(cfg.resume).resolve().parent)
+            cfg.callbacks.model_checkpoint.dirpath = str(pathlib.Path(resume).resolve().parent)
     throughput = Throughput()
     callbacks: list[L.Callback] = [
         hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None
@@ -165,7 +210,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     loggers = [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.resume)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
     if not math.isfinite(float(trainer.callback_metrics.get("val/mse", float("nan")))):
         raise NonFiniteLossError(f"validation MSE is not finite after epoch {trainer.current_epoch - 1}")
     ckpt_cb = trainer.checkpoint_callback
@@ -174,12 +219,14 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
 
     best_epoch = None
     if best_path:
-        best_epoch = int(torch.load(best_path, map_location="cpu", weights_only=False)["epoch"])
+        best_epoch = int(read_checkpoint(best_path)["epoch"])
     env_names = datamodule.env_names
     test = dict(module.test_metrics)
     test["per_env"] = {env_names[i]: m for i, m in test.get("per_env", {}).items()}
     results = {
         "status": "ok",
+        "format_version": RESULTS_FORMAT_VERSION,
+        "config_hash": config_hash,
         "scenario": cfg.scenario.name,
         "train_envs": list(cfg.scenario.train),
         "test_envs": list(cfg.scenario.test),
@@ -200,7 +247,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         "best_epoch": best_epoch,  # 0-based epoch of the checkpoint that was tested
         "best_val_mse": float(ckpt_cb.best_model_score) if ckpt_cb and ckpt_cb.best_model_score is not None else None,
         "stopped_early": bool(trainer.early_stopping_callback and trainer.early_stopping_callback.stopped_epoch),
-        "resumed_from": cfg.resume,
+        "resumed_from": resume,
         "wall_time_s": time.perf_counter() - t_start,
         "train_time_s": throughput.seconds,
         "throughput_samples_per_s": throughput.samples_per_second,
@@ -224,14 +271,11 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def write_json_atomic(path: pathlib.Path, obj: dict) -> None:
-    """Write ``obj`` to ``path`` through a temporary file and ``os.replace``, so readers never see half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, allow_nan=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+def _remove_if_no_result(run_dir: pathlib.Path) -> None:
+    """Delete a run directory that holds only Hydra's bookkeeping, so a failed start leaves nothing behind."""
+    bookkeeping = {".hydra", "train.log", ATTEMPT_FILE}
+    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= bookkeeping:
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
@@ -239,6 +283,7 @@ def main(cfg: DictConfig) -> float | None:
     try:
         results, _ = train(cfg)
     except (ConfigError, NonFiniteLossError) as err:
+        _remove_if_no_result(pathlib.Path(cfg.output_dir))
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     test = results["test"]

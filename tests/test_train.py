@@ -14,9 +14,9 @@ from hydra.errors import ConfigCompositionException, MissingConfigException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import pgnn.train as train_mod
-from pgnn.errors import ConfigError
+from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
-from pgnn.modules.dynamics_module import DynamicsModule, NonFiniteLossError
+from pgnn.modules.dynamics_module import DynamicsModule
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # 10 one-second trajectories (100 samples each): 7 train, 2 val, 1 test trajectory

@@ -22,7 +22,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor
 
-from pgnn.data.dataset import Dataset, load_dataset
+from pgnn.data.dataset import Dataset, load_dataset, validate_env_config
 from pgnn.data.splits import Split, split_trajectories
 from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
@@ -134,6 +134,8 @@ class ContactDataModule(L.LightningDataModule):
                 raise ConfigError(
                     f"scenario names env {name!r}, which is not in scenario.envs; allowed: {sorted(envs)}"
                 )
+        for name in dict.fromkeys([*train, *test]):  # every generation setting, before any long work
+            validate_env_config(envs[name], workers=int(workers), key_prefix=f"scenario.envs.{name}")
         self.envs = dict(envs)
         self.train_envs = list(train)
         self.test_envs = list(test)

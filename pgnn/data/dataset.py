@@ -29,6 +29,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from pgnn.atomic import write_json_atomic
 from pgnn.data.circles import Circle, sample_circles
 from pgnn.data.preview import render_preview
 from pgnn.data.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, step_counts
@@ -104,11 +105,14 @@ def load_dataset(env_cfg: DictConfig, *, data_dir: str | os.PathLike | None = No
     return dataset
 
 
-def validate_env_config(env_cfg: DictConfig, *, workers: int = 1) -> None:
-    """Raise ConfigError for generation settings that cannot work, before any simulation."""
+def validate_env_config(env_cfg: DictConfig, *, workers: int = 1, key_prefix: str = "env") -> None:
+    """Raise ConfigError for generation settings that cannot work, before any simulation.
+
+    ``key_prefix`` is where ``env_cfg`` sits in the user's config, for the message.
+    """
     validate_workers(workers)
-    validate_env(env_cfg)
-    step_counts(env_cfg.sim, float(env_cfg.period_s))
+    validate_env(env_cfg, key_prefix=key_prefix)
+    step_counts(env_cfg.sim, float(env_cfg.period_s), key_prefix=key_prefix)
 
 
 def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> None:
@@ -131,7 +135,7 @@ def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> N
         preview = render_preview(staging / SCENE_FILE, arrays, staging / PREVIEW_FILE)
         meta = _metadata(env_cfg, target, circles, stats, arrays, workers, time.perf_counter() - started, preview)
         meta["data_sha256"] = _sha256(staging / DATA_FILE)
-        _write_json(staging / META_FILE, meta)
+        write_json_atomic(staging / META_FILE, meta)
         os.replace(staging, target)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -252,9 +256,3 @@ def _sha256(path: pathlib.Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
-
-
-def _write_json(path: pathlib.Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)

@@ -36,17 +36,19 @@ SAMPLE_FIELDS: dict[str, tuple[int, ...]] = {
 }
 
 
-def step_counts(sim_cfg, period_s: float) -> tuple[int, int]:
+def step_counts(sim_cfg, period_s: float, *, key_prefix: str = "env") -> tuple[int, int]:
     """(simulation steps per recorded sample, recorded samples per trajectory)."""
     substeps = 1.0 / (sim_cfg.record_hz * sim_cfg.timestep)
     if not sim_cfg.record_hz > 0 or abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
         raise ConfigError(
-            f"env.sim.record_hz={sim_cfg.record_hz} with env.sim.timestep={sim_cfg.timestep}: "
+            f"{key_prefix}.sim.record_hz={sim_cfg.record_hz} with {key_prefix}.sim.timestep={sim_cfg.timestep}: "
             "1 / (record_hz * timestep) must be a whole number of simulation steps >= 1"
         )
     samples = period_s * sim_cfg.record_hz
     if abs(samples - round(samples)) > 1e-9 or round(samples) < 1:
-        raise ConfigError(f"env.period_s={period_s} must be a whole number of samples at {sim_cfg.record_hz} Hz")
+        raise ConfigError(
+            f"{key_prefix}.period_s={period_s} must be a whole number of samples at {sim_cfg.record_hz} Hz"
+        )
     return round(substeps), round(samples)
 
 

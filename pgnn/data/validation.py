@@ -98,19 +98,25 @@ RULES: tuple[Rule, ...] = (
 )
 
 
-def validate_env(env_cfg: DictConfig) -> None:
-    """Raise ConfigError naming the first invalid ``env`` key, its value and what is allowed."""
+def validate_env(env_cfg: DictConfig, *, key_prefix: str = "env") -> None:
+    """Raise ConfigError naming the first invalid key, its value and what is allowed.
+
+    Args:
+        env_cfg: an ``env`` config node.
+        key_prefix: where the node sits in the user's config (``env`` for pgnn.generate,
+            ``scenario.envs.<name>`` for pgnn.train), so the message names the key as typed.
+    """
     for rule in RULES:
         value = OmegaConf.select(env_cfg, rule.key, default="<missing>")
         if value == "<missing>":
-            raise ConfigError(f"env.{rule.key} is missing; expected {rule.allowed}")
+            raise ConfigError(f"{key_prefix}.{rule.key} is missing; expected {rule.allowed}")
         plain = OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
         if not rule.check(value):
-            raise ConfigError(f"env.{rule.key}={plain!r} is invalid: allowed {rule.allowed}")
+            raise ConfigError(f"{key_prefix}.{rule.key}={plain!r} is invalid: allowed {rule.allowed}")
     if env_cfg.cone.tip_radius >= env_cfg.cone.height:
         raise ConfigError(
-            f"env.cone.tip_radius={env_cfg.cone.tip_radius!r} is invalid: must be smaller than "
-            f"env.cone.height={env_cfg.cone.height!r}"
+            f"{key_prefix}.cone.tip_radius={env_cfg.cone.tip_radius!r} is invalid: must be smaller than "
+            f"{key_prefix}.cone.height={env_cfg.cone.height!r}"
         )
 
 

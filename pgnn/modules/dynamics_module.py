@@ -16,14 +16,12 @@ import torch
 from lightning.pytorch.strategies import SingleDeviceStrategy
 from torch import Tensor, nn
 
+from pgnn.errors import NonFiniteLossError
 from pgnn.modules import losses
+from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.normaliser import Normaliser
 
 _PLAIN_BACKWARD_PRECISIONS = {"32-true", "64-true", "16-true", "bf16-true", "bf16-mixed"}
-
-
-class NonFiniteLossError(RuntimeError):
-    """The training loss became NaN or infinite."""
 
 
 class DynamicsModule(L.LightningModule):
@@ -78,13 +76,13 @@ class DynamicsModule(L.LightningModule):
     @classmethod
     def load(cls, checkpoint_path: str, map_location: str | torch.device = "cpu") -> DynamicsModule:
         """Rebuild a trained model from a checkpoint alone (network from the stored ``net_cfg``)."""
-        ckpt = torch.load(checkpoint_path, map_location=map_location, weights_only=False)
+        ckpt = read_checkpoint(checkpoint_path)
         hp = dict(ckpt["hyper_parameters"])
         net = hydra.utils.instantiate(hp.pop("net_cfg"))
         model = cls(net=net, optimizer=torch.optim.Adam, net_cfg=None, **hp)
         model.load_state_dict(ckpt["state_dict"])
         model.hparams["net_cfg"] = ckpt["hyper_parameters"]["net_cfg"]
-        return model.eval()
+        return model.to(map_location).eval()
 
     def forward(self, x: Tensor) -> Tensor:
         """Standardised ``x: (B, 25)`` -> standardised ``q̈: (B, 7)``."""

@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 from pgnn.errors import ConfigError
 
 RESULTS_FILE = "results.json"
+RESULTS_FORMAT_VERSION = 1  # the results.json format this report reads (pgnn.train writes it)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +90,12 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
         for path in found:
             try:
                 results = json.loads(path.read_text())
+                version = results.get("format_version")
+                if version != RESULTS_FORMAT_VERSION:
+                    raise ValueError(
+                        f"written by another pgnn version (results format {version!r}; this pgnn reads "
+                        f"{RESULTS_FORMAT_VERSION}): re-run that job or report it with the pgnn that wrote it"
+                    )
                 if results.get("status") != "ok" or "test" not in results:
                     raise ValueError(f"status {results.get('status')!r}")
                 runs.append(Run(path=path.parent, results=results))
@@ -101,6 +108,8 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
             if cfg.parent.parent not in finished
         ]
         expected += [_expected_jobs(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
+    if skipped and not runs:
+        raise ConfigError("no usable results.json: " + "; ".join(skipped))
     if not runs and not unfinished:
         raise ConfigError(
             f"no results.json under {', '.join(map(str, directories))}: give sweep or run directories "

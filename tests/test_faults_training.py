@@ -1,0 +1,120 @@
+"""Killed training runs and sweeps lose nothing; bad checkpoints fail naming the file."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import REPO
+from test_train import QUIET, TINY_ENV, run
+
+from pgnn.errors import CheckpointError
+from pgnn.modules.dynamics_module import DynamicsModule
+
+# 20 five-second circles: ~7,000 training samples, a few hundred optimiser steps an epoch
+LONGER_ENV = ["scenario.envs.flat_horizontal.n_trajectories=20", "scenario.envs.flat_horizontal.period_s=5"]
+
+
+def _train_cmd(data_dir, *args: str, multirun: bool = False) -> list[str]:
+    flags = ["-m"] if multirun else []  # Hydra wants its flags before the overrides
+    return [sys.executable, "-m", "pgnn.train", *flags, f"paths.data_dir={data_dir}", *QUIET, *args]
+
+
+def _wait_for(path, process, timeout=300.0):
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, f"{path} did not appear"
+        time.sleep(0.02)
+
+
+def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_path, data_dir):
+    args = [*LONGER_ENV, "trainer.max_epochs=4", "data.steps_per_block=4", "seed=3"]
+    subprocess.run(
+        _train_cmd(data_dir, *args, "trainer.max_epochs=1", f"hydra.run.dir={tmp_path / 'warm'}"),
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+    )  # generates the data outside the timed part
+    run_dir = tmp_path / "killed"
+    victim = subprocess.Popen(
+        _train_cmd(data_dir, *args, f"hydra.run.dir={run_dir}"),
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    last = run_dir / "checkpoints" / "last.ckpt"
+    _wait_for(last, victim)  # epoch 0 is done; epoch 1 is running
+    time.sleep(0.2)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    assert not (run_dir / "results.json").exists()
+
+    again = subprocess.run(
+        _train_cmd(data_dir, *args, f"hydra.run.dir={run_dir}"), cwd=REPO, capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    resumed = json.loads((run_dir / "results.json").read_text())
+    assert resumed["resumed_from"] == str(last)
+
+    straight = subprocess.run(
+        _train_cmd(data_dir, *args, f"hydra.run.dir={tmp_path / 'straight'}"), cwd=REPO, capture_output=True, text=True
+    )
+    assert straight.returncode == 0, straight.stderr[-3000:]
+    reference = json.loads((tmp_path / "straight" / "results.json").read_text())
+    assert resumed["test"] == reference["test"]
+    assert resumed["best_epoch"] == reference["best_epoch"] and resumed["epochs_run"] == reference["epochs_run"]
+
+
+def test_sweep_killed_halfway_reruns_only_unfinished_jobs(tmp_path, data_dir):
+    sweep = tmp_path / "sweep"
+    cmd = _train_cmd(
+        data_dir, "seed=0,1,2", *TINY_ENV, "trainer.max_epochs=2", f"hydra.sweep.dir={sweep}", multirun=True
+    )
+    victim = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    deadline = time.monotonic() + 300
+    while not list(sweep.glob("**/results.json")):
+        assert victim.poll() is None and time.monotonic() < deadline, victim.communicate()[1][-3000:]
+        time.sleep(0.02)
+    os.killpg(victim.pid, signal.SIGKILL)
+    victim.wait()
+    finished = {p: p.stat().st_mtime_ns for p in sweep.glob("**/results.json")}
+    assert 1 <= len(finished) < 3
+
+    again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stderr.count("already finished with this config") == len(finished)
+    results = sorted(sweep.glob("**/results.json"))
+    assert sorted(json.loads(p.read_text())["seed"] for p in results) == [0, 1, 2]
+    for path, mtime in finished.items():
+        assert path.stat().st_mtime_ns == mtime  # finished jobs were not re-run
+
+
+def test_changed_config_in_the_same_directory_is_not_skipped(tmp_path, data_dir):
+    first, _ = run(tmp_path, data_dir, "trainer.max_epochs=1")
+    again, _ = run(tmp_path, data_dir, "trainer.max_epochs=1")
+    assert again == first  # skipped: same config, same directory
+    changed, _ = run(tmp_path, data_dir, "trainer.max_epochs=1", "model.optimizer.lr=0.01")
+    assert changed["config_hash"] != first["config_hash"]
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
+def test_corrupt_checkpoint_names_the_file(tmp_path, data_dir, damage):
+    run(tmp_path / "ok", data_dir, "trainer.max_epochs=1")
+    good = tmp_path / "ok" / "checkpoints" / "last.ckpt"
+    bad = tmp_path / f"{damage}.ckpt"
+    content = {"truncate": good.read_bytes()[: good.stat().st_size // 3], "garbage": b"not a checkpoint", "empty": b""}
+    bad.write_bytes(content[damage])
+    with pytest.raises(CheckpointError, match=rf"checkpoint '{bad}' cannot be read"):
+        run(tmp_path / "resumed", data_dir, f"resume={bad}")
+    assert not (tmp_path / "resumed" / "results.json").exists()
+    with pytest.raises(CheckpointError, match=str(bad)):
+        DynamicsModule.load(str(bad))
