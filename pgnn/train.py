@@ -215,6 +215,9 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         raise NonFiniteLossError(f"validation MSE is not finite after epoch {trainer.current_epoch - 1}")
     ckpt_cb = trainer.checkpoint_callback
     best_path = ckpt_cb.best_model_path if ckpt_cb is not None else ""
+    # read before testing: loading the best checkpoint restores the callbacks' state of that epoch
+    early_stopping = trainer.early_stopping_callback
+    stopped_early = bool(early_stopping is not None and early_stopping.stopped_epoch)
     trainer.test(module, datamodule=datamodule, ckpt_path=best_path or None, verbose=False)
 
     best_epoch = None
@@ -246,7 +249,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         "epochs_run": int(trainer.current_epoch),
         "best_epoch": best_epoch,  # 0-based epoch of the checkpoint that was tested
         "best_val_mse": float(ckpt_cb.best_model_score) if ckpt_cb and ckpt_cb.best_model_score is not None else None,
-        "stopped_early": bool(trainer.early_stopping_callback and trainer.early_stopping_callback.stopped_epoch),
+        "stopped_early": stopped_early,
         "resumed_from": resume,
         "wall_time_s": time.perf_counter() - t_start,
         "train_time_s": throughput.seconds,

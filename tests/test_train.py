@@ -196,3 +196,12 @@ def test_multirun_of_two_jobs(tmp_path, data_dir):
     assert len(found) == 2, proc.stderr[-3000:]
     seeds = sorted(json.loads(p.read_text())["seed"] for p in found)
     assert seeds == [0, 1]
+
+
+def test_early_stopping_ends_the_run_and_is_reported(tmp_path, data_dir):
+    # lr = 0: the validation MSE never improves, so patience 2 stops after epoch 0 + 2 more
+    results, _ = run(
+        tmp_path, data_dir, "trainer.max_epochs=10", "callbacks.early_stopping.patience=2", "model.optimizer.lr=0"
+    )
+    assert results["stopped_early"] is True
+    assert results["best_epoch"] == 0 and results["epochs_run"] == 3
