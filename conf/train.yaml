@@ -11,7 +11,10 @@ defaults:
   - paths: default
   - hydra: default
   - _self_
+  - experiment: null       # conf/experiment/*: the paper's sweeps (applied last: they override)
 
+experiment_name: adhoc   # set by conf/experiment/*; names the sweep directory
+lambda_imp: 50.0         # the λ a schedule settles at (constant value, cold target, warm floor); paper: 50
 seed: 0                  # training seed (init, shuffling); 0 is a real seed. null: unseeded
 workers: 1               # processes generating a missing dataset (the data does not depend on it)
 torch_threads: 1         # CPU threads for torch (null: torch's default); 1 is fastest for this small MLP

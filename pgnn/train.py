@@ -70,10 +70,16 @@ def previous_attempt(out_dir: pathlib.Path, config_hash: str) -> str | None:
     return str(last) if attempt.get("config_hash") == config_hash and last.is_file() else None
 
 
-# One id per process, so every resolution of hydra.run.dir / sweep.dir agrees.
-_RUN_ID = f"{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}_{os.getpid()}{secrets.token_hex(2)}"
+def run_id() -> str:
+    """A new id for a run or sweep directory: time, pid and a random suffix."""
+    return f"{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}_{os.getpid()}{secrets.token_hex(2)}"
+
+
+# use_cache: the value is stored in the config the first time it is resolved, and Hydra's
+# launchers copy that cache into every job's config (also into joblib and submitit worker
+# processes), so every resolution of hydra.run.dir / hydra.sweep.dir of one launch agrees.
 if not OmegaConf.has_resolver("pgnn_run_id"):
-    OmegaConf.register_new_resolver("pgnn_run_id", lambda: _RUN_ID)
+    OmegaConf.register_new_resolver("pgnn_run_id", run_id, use_cache=True)
 
 
 def _int_at_least(cfg: DictConfig, key: str, minimum: int) -> int:

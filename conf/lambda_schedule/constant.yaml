@@ -1,4 +1,4 @@
 # lambda_IMP fixed for all epochs (paper: 50).
 name: constant
 _target_: pgnn.callbacks.lambda_schedule.Constant
-value: 50.0
+value: ${lambda_imp}

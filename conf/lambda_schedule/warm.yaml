@@ -2,5 +2,5 @@
 name: warm
 _target_: pgnn.callbacks.lambda_schedule.Warm
 start: 500.0
-floor: 50.0
+floor: ${lambda_imp}
 gamma: 0.9

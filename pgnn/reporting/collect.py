@@ -40,7 +40,11 @@ class Run:
         """The λ schedule and its parameters, e.g. ``constant(value=50.0)``; ``-`` without a penalty."""
         if not self.results["penalty"]["used"]:
             return "-"
-        params = {k: v for k, v in self.results["lambda_schedule"].items() if k not in ("name", "_target_")}
+        params = {
+            k: float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
+            for k, v in self.results["lambda_schedule"].items()
+            if k not in ("name", "_target_")
+        }
         inner = ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
         return f"{self.results['lambda_schedule']['name']}({inner})"
 

@@ -1,0 +1,117 @@
+"""Sweeps through the launchers a researcher uses: joblib on a laptop's cores, submitit locally or on SLURM."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO
+from hydra import compose, initialize
+from test_train import QUIET, TINY_ENV
+
+
+def _multirun(tmp_path, data_dir, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pgnn.train",
+            "-m",
+            *args,
+            f"paths.data_dir={data_dir}",
+            f"paths.output_dir={tmp_path}",
+            "trainer.max_epochs=1",
+            *TINY_ENV,
+            *QUIET,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+
+
+def _seeds(paths) -> list[int]:
+    return sorted(json.loads(p.read_text())["seed"] for p in paths)
+
+
+def test_joblib_runs_two_jobs_in_parallel_into_one_sweep_and_generates_the_data_once(tmp_path):
+    data = tmp_path / "fresh-data"  # nothing cached: both jobs need the same dataset at once
+    done = _multirun(tmp_path, data, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "seed=0,1")
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = sorted(tmp_path.glob("multirun/*/flat/pgnn/constant/seed*_job*/results.json"))
+    assert _seeds(results) == [0, 1]
+    assert len({p.parents[4] for p in results}) == 1  # one sweep directory, although each job resolved it
+    assert len([d for d in data.iterdir() if not d.name.startswith(".")]) == 1
+
+
+def test_submitit_local_runs_two_jobs(tmp_path, data_dir):
+    done = _multirun(tmp_path, data_dir, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=15", "seed=0,1")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert _seeds(tmp_path.glob("multirun/*/flat/pgnn/constant/seed*_job*/results.json")) == [0, 1]
+
+
+def test_experiment_sweep_layout_names_jobs_by_their_overrides(tmp_path, data_dir):
+    tiny_incline = [o.replace("flat_horizontal", "incline_horizontal") for o in TINY_ENV]
+    done = _multirun(
+        tmp_path,
+        data_dir,
+        "experiment=table2",
+        "scenario=flat_to_incline",  # fixed instead of swept, so the tiny incline env can be set
+        "~hydra.sweeper.params.scenario",
+        "hydra.sweeper.params.model=pgnn",
+        "hydra.sweeper.params.seed=0",
+        *tiny_incline,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    (result,) = tmp_path.glob("multirun/table2/*/*/results.json")
+    assert result.parent.name == "scenario=flat_to_incline,model=pgnn,seed=0"
+    assert json.loads(result.read_text())["test_envs"] == ["incline_horizontal"]
+
+
+def _compose(*overrides):
+    with initialize(version_base="1.3", config_path="../conf"):
+        return compose("train", overrides=list(overrides), return_hydra_config=True)
+
+
+def test_slurm_launcher_config_composes_with_the_documented_settings():
+    cfg = _compose("hydra/launcher=slurm", "hydra.launcher.partition=gpu", "hydra.launcher.gpus_per_node=1")
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher")
+    assert (launcher.partition, launcher.gpus_per_node, launcher.cpus_per_task) == ("gpu", 1, 1)
+    assert launcher.timeout_min == 180 and launcher.mem_gb == 4
+    plain = _compose("hydra/launcher=submitit_slurm")
+    assert plain.hydra.launcher._target_.endswith("SlurmLauncher")
+
+
+@pytest.mark.parametrize(
+    ("experiment", "params", "jobs"),
+    [
+        ("table1", {"scenario": "flat,incline,all", "model": "ffnn,pgnn", "seed": "0,1,2"}, 18),
+        ("table2", {"scenario": "flat_to_incline,incline_to_flat", "model": "ffnn,pgnn", "seed": "0,1,2"}, 12),
+        ("lambda_ablation", {"scenario": "flat,incline", "lambda_schedule": "constant,warm,cold"}, 72),
+    ],
+)
+def test_experiments_define_the_paper_sweeps(experiment, params, jobs):
+    cfg = _compose(f"experiment={experiment}")
+    sweep = cfg.hydra.sweeper.params
+    for key, value in params.items():
+        assert sweep[key] == value
+    count = 1
+    for value in sweep.values():
+        count *= len(str(value).split(","))
+    assert count == jobs
+    assert cfg.experiment_name == experiment
+    assert cfg.lambda_schedule.value == 50.0 if experiment != "lambda_ablation" else True
+    assert cfg.data.batch_size == 16 and cfg.callbacks.early_stopping.patience == 20
+
+
+def test_two_sweeps_started_together_get_different_directories():
+    code = "from pgnn.train import run_id; print(run_id())"
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE, text=True) for _ in range(2)
+    ]
+    ids = [p.communicate()[0].strip() for p in procs]
+    assert ids[0] != ids[1] and all(ids)
