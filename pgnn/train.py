@@ -280,11 +280,21 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def _remove_if_no_result(run_dir: pathlib.Path) -> None:
-    """Delete a run directory that holds only Hydra's bookkeeping, so a failed start leaves nothing behind."""
+def _remove_if_no_result(run_dir: pathlib.Path, output_root: pathlib.Path) -> None:
+    """Delete a run directory that holds only Hydra's bookkeeping, and the parents this left empty
+    (up to ``output_root``), so a failed start leaves nothing behind."""
     bookkeeping = {".hydra", "train.log", ATTEMPT_FILE}
-    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= bookkeeping:
-        shutil.rmtree(run_dir, ignore_errors=True)
+    if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= bookkeeping:
+        return
+    shutil.rmtree(run_dir, ignore_errors=True)
+    root = output_root.resolve()
+    for parent in run_dir.resolve().parents:
+        if parent == root or root not in parent.parents:
+            break
+        try:
+            parent.rmdir()  # only succeeds while empty
+        except OSError:
+            break
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
@@ -292,7 +302,7 @@ def main(cfg: DictConfig) -> float | None:
     try:
         results, _ = train(cfg)
     except (ConfigError, NonFiniteLossError) as err:
-        _remove_if_no_result(pathlib.Path(cfg.output_dir))
+        _remove_if_no_result(pathlib.Path(cfg.output_dir), pathlib.Path(cfg.paths.output_dir))
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     test = results["test"]

@@ -116,3 +116,20 @@ def test_bad_input_gets_one_clear_message_and_leaves_nothing(command, args, mess
         text = _expect_exit_2(pgnn.bench.main, [*args, "--out", str(out / "bench.json")], capsys)
         assert not out.exists()
     assert message in text, text
+
+
+def test_cli_bad_input_leaves_no_run_directory(tmp_path):
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    done = subprocess.run(
+        [sys.executable, "-m", "pgnn.train", "data.batch_size=0", f"paths.output_dir={tmp_path}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and "data.batch_size = 0 is invalid" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not list(tmp_path.rglob("*")), [str(p) for p in tmp_path.rglob("*")]
