@@ -324,3 +324,17 @@ def test_contact_jacobian_and_its_time_derivative_against_finite_differences(dat
         assert point_jacobian(q, local) == pytest.approx(ds.arrays["jc"][j], abs=1e-12)
         jdot = (point_jacobian(q + eps * qd, local) - point_jacobian(q - eps * qd, local)) / (2 * eps)
         assert jdot @ qd == pytest.approx(ds.arrays["jdot_qd"][j], abs=1e-7)
+
+
+def test_joint_path_closes_on_itself_without_a_kink_at_the_seam():
+    from pgnn.data.rollout import plan_joint_path
+    from pgnn.data.scene import build_scene
+
+    env = _env("flat_horizontal")
+    scene = build_scene(env)
+    for circle in sample_circles(env.circle, plane=scene.plane, n_trajectories=3, seed=env.seed):
+        q, _ = plan_joint_path(scene, circle, env)
+        # second difference of the periodic waypoint sequence: a seam between the last and
+        # the first waypoint would show as a kink there (the smooth flat circle has none elsewhere)
+        kink = np.linalg.norm(np.roll(q, -1, axis=0) - 2 * q + np.roll(q, 1, axis=0), axis=1)
+        assert max(kink[0], kink[-1]) <= 1.2 * kink[1:-1].max(), circle.index

@@ -121,9 +121,7 @@ def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> N
     circles = sample_circles(
         env_cfg.circle, plane=scene.plane, n_trajectories=int(env_cfg.n_trajectories), seed=int(env_cfg.seed)
     )
-    # Plan every circle first: an unreachable target fails in seconds, before any simulation.
-    plans = [plan_joint_path(scene, c, env_cfg) for c in circles]
-    results = _simulate_all(scene, env_cfg, circles, plans, workers)
+    results = _plan_and_simulate(scene, env_cfg, circles, workers)
     arrays = {k: np.concatenate([r[0][k] for r in results]) for k in SAMPLE_FIELDS}
     stats = [r[1] for r in results]
 
@@ -141,13 +139,19 @@ def _generate_into(target: pathlib.Path, env_cfg: DictConfig, workers: int) -> N
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _simulate_all(scene: Scene, env_cfg, circles: list[Circle], plans, workers: int) -> list:
+def _plan_and_simulate(scene: Scene, env_cfg, circles: list[Circle], workers: int) -> list:
+    """IK-plan every circle, then simulate them, in this process or in ``workers`` processes.
+
+    All planning finishes before any simulation starts, so a target out of reach fails
+    (naming its trajectory) before the long part.
+    """
     progress = tqdm(total=len(circles), desc=f"generating {env_cfg.name}", unit="traj", file=sys.stderr)
-    results: list = [None] * len(circles)
     with progress:
         if workers == 1:
-            for i, (circle, plan) in enumerate(zip(circles, plans, strict=True)):
-                results[i] = rollout(scene, circle, env_cfg, q_waypoints=plan[0], q_start=plan[1])
+            plans = [plan_joint_path(scene, c, env_cfg) for c in circles]
+            results = []
+            for circle, plan in zip(circles, plans, strict=True):
+                results.append(rollout(scene, circle, env_cfg, q_waypoints=plan[0], q_start=plan[1]))
                 progress.update()
             return results
         container = OmegaConf.to_container(env_cfg, resolve=True)
@@ -155,10 +159,12 @@ def _simulate_all(scene: Scene, env_cfg, circles: list[Circle], plans, workers: 
         with ProcessPoolExecutor(
             max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(container,)
         ) as pool:
+            plans = list(pool.map(_worker_plan, circles))
             futures = {
                 pool.submit(_worker_rollout, circle, plan): i
                 for i, (circle, plan) in enumerate(zip(circles, plans, strict=True))
             }
+            results: list = [None] * len(circles)
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
                 progress.update()
@@ -172,6 +178,10 @@ def _init_worker(env_container: dict) -> None:
     env_cfg = OmegaConf.create(env_container)
     _WORKER["env_cfg"] = env_cfg
     _WORKER["scene"] = build_scene(env_cfg)
+
+
+def _worker_plan(circle: Circle):
+    return plan_joint_path(_WORKER["scene"], circle, _WORKER["env_cfg"])
 
 
 def _worker_rollout(circle: Circle, plan):

@@ -24,7 +24,8 @@ class IKSettings:
     axis_tolerance: float  # radians
     damping: float
     step_limit: float  # max joint step per iteration, radians
-    posture_gain: float
+    posture_gain: float  # fraction of the posture error corrected per iteration, in the null space
+    nullspace_tolerance: float  # radians; the joint step below which the posture has settled
 
     @classmethod
     def from_config(cls, cfg) -> IKSettings:
@@ -84,30 +85,39 @@ def solve_path(
 
 
 def _solve_point(model, data, site, target, axis, q, q_rest, settings) -> tuple[np.ndarray, float, float]:
+    """Iterate until the task is met and the null-space pull towards ``q_rest`` has settled.
+
+    Converging the null space too makes the solution a function of the target alone (the
+    posture closest to ``q_rest`` on the self-motion manifold), not of the path that led
+    there, so a closed circle gives a closed joint path without drift at the seam.
+    """
     lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
     jacp = np.zeros((3, model.nv))
     jacr = np.zeros((3, model.nv))
     eye = np.eye(model.nv)
+    settled = False
     for iteration in range(settings.max_iterations + 1):
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
         pos, current = tip_pose(model, data, site)
         e_pos = target - pos
         position_error = float(np.linalg.norm(e_pos))
         axis_error = float(np.arccos(np.clip(current @ axis, -1.0, 1.0)))
-        converged = position_error < settings.position_tolerance and axis_error < settings.axis_tolerance
-        if converged or iteration == settings.max_iterations:
-            return q, position_error, axis_error
-        mujoco.mj_comPos(model, data)
         mujoco.mj_jacSite(model, data, jacp, jacr, site)
         # Rows of the angular Jacobian along the current axis are projected out: spinning
         # the cone about its own axis neither helps nor hurts the task.
         jac = np.vstack([jacp, jacr - np.outer(current, current) @ jacr])
         err = np.concatenate([e_pos, np.cross(current, axis)])
         pinv = jac.T @ np.linalg.inv(jac @ jac.T + settings.damping**2 * np.eye(6))
+        task_met = position_error < settings.position_tolerance and axis_error < settings.axis_tolerance
+        if (task_met and settled) or iteration == settings.max_iterations:
+            return q, position_error, axis_error
         dq = pinv @ err + (eye - pinv @ jac) @ (settings.posture_gain * (q_rest - q))
         norm = np.linalg.norm(dq)
         if norm > settings.step_limit:
             dq *= settings.step_limit / norm
-        q = np.clip(q + dq, lo, hi)
+        previous, q = q, np.clip(q + dq, lo, hi)
+        # settled: the posture stopped moving (a joint limit can hold it where the pull is not zero)
+        settled = np.linalg.norm(q - previous) < settings.nullspace_tolerance
     raise AssertionError("unreachable")

@@ -67,16 +67,23 @@ def plan_joint_path(scene: Scene, circle: Circle, env_cfg) -> tuple[np.ndarray, 
     )
     axis = -plane.normal  # the cone axis is held perpendicular to the plane, apex towards it
     settings = IKSettings.from_config(env_cfg.ik)
-    # Solve the first waypoint on its own, then sweep the circle from there.
-    q_way, failure = solve_path(
-        scene.model,
-        site=scene.tip_site,
-        targets=targets,
-        axis=axis,
-        q_start=scene.home_qpos,
-        q_rest=scene.home_qpos,
-        settings=settings,
-    )
+    # Two laps: the second starts where the first ended, so the joint path closes on itself
+    # (the redundant posture reached after a lap, not the one reached from home, starts it).
+    q_way, failure = None, None
+    q_from = scene.home_qpos
+    for _ in range(2):
+        q_way, failure = solve_path(
+            scene.model,
+            site=scene.tip_site,
+            targets=targets,
+            axis=axis,
+            q_start=q_from,
+            q_rest=scene.home_qpos,
+            settings=settings,
+        )
+        if failure is not None:
+            break
+        q_from = q_way[-1]
     start = targets[0].copy()
     lift = plane.signed_distance(start)
     if lift < 0:  # start on the surface, not inside it

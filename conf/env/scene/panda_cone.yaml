@@ -41,12 +41,13 @@ controller:                             # joint-space computed torque (paper: Kp
   kd: 120.0
 
 ik:
-  max_iterations: 300
+  max_iterations: 500
   position_tolerance: 1.0e-5            # m
   axis_tolerance: 1.0e-4                # rad
   damping: 1.0e-3
   step_limit: 0.2                       # rad per iteration
-  posture_gain: 0.05
+  posture_gain: 0.05                    # null-space pull towards the rest posture, per iteration
+  nullspace_tolerance: 1.0e-4           # rad; iterate until the posture has settled too
 
 render:
   width: 640
