@@ -47,7 +47,7 @@ def test_report_tables_csv_and_figures(sweep, tmp_path):
     assert sorted((r["model"], r["seed"]) for r in rows) == [("ffnn", "0"), ("ffnn", "1"), ("pgnn", "0"), ("pgnn", "1")]
     ffnn = [float(r["mse"]) for r in rows if r["model"] == "ffnn"]
     mean = sum(ffnn) / 2
-    assert f"{mean:.3f} ± " in text  # the table's mean is the mean over the seeds in the CSV
+    assert f"{mean:.4g} ± " in text  # the table's mean is the mean over the seeds in the CSV
     assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -141,7 +141,7 @@ def _paper_table(title: str, scenarios, paper: dict, sweep: Sweep, cells: list[C
         ratio = paired_ratio(sweep.runs, scenario)
         ffnn, pgnn = paper.get((scenario, "ffnn")), paper.get((scenario, "pgnn"))
         paper_ratio = f"{ffnn / pgnn:.2f}" if ffnn and pgnn else "—"
-        lines.append(f"| {SCENARIO_LABELS.get(scenario, scenario)} | {ratio.format(2)} | {ratio.n} | {paper_ratio} |")
+        lines.append(f"| {SCENARIO_LABELS.get(scenario, scenario)} | {ratio.format(3)} | {ratio.n} | {paper_ratio} |")
     return [*lines, ""]
 
 

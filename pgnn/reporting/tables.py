@@ -50,10 +50,11 @@ class Stat:
             return cls(None, None, 0)
         return cls(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values))
 
-    def format(self, digits: int = 3) -> str:
+    def format(self, digits: int = 4) -> str:
+        """``mean ± std`` with ``digits`` significant digits for the mean, 2 for the std."""
         if self.mean is None:
             return "—"
-        return f"{self.mean:.{digits}f} ± {self.std:.{digits}f}"
+        return f"{self.mean:.{digits}g} ± {self.std:.2g}"
 
 
 @dataclasses.dataclass(frozen=True)
