@@ -36,9 +36,11 @@ def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title
                 means.append(stat.mean if stat and stat.mean is not None else np.nan)
                 errs.append(stat.std if stat and stat.std is not None else 0.0)
         label = f"{model.upper()} ({source})"
-        ax.bar(x + (k - 1.5) * width, means, width, yerr=errs, capsize=3, color=colour, label=label)
+        yerr = None if source == "paper" else errs  # the paper gives no spread
+        ax.bar(x + (k - 1.5) * width, means, width, yerr=yerr, capsize=3, color=colour, label=label)
     ax.set_xticks(x, [SCENARIO_LABELS.get(s, s) for s in scenarios])
     ax.set_ylabel("average test MSE (standardised)")
+    ax.set_yscale("log")  # ours and the paper's differ by orders of magnitude
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
