@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import pathlib
 import tempfile
 import time
 
@@ -11,12 +10,11 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
+from pgnn.benchmarks import CONF
 from pgnn.data.circles import sample_circles
 from pgnn.data.dataset import load_dataset
 from pgnn.data.rollout import plan_joint_path, step_counts
 from pgnn.data.scene import build_scene
-
-CONF = pathlib.Path(__file__).resolve().parents[2] / "conf"
 
 
 def compose_env(name: str, overrides: list[str]):

@@ -21,9 +21,8 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
+from pgnn.benchmarks import CONF
 from pgnn.modules import losses
-
-CONF = pathlib.Path(__file__).resolve().parents[2] / "conf"
 
 
 def compose_train(*overrides: str):
