@@ -4,7 +4,9 @@ Measures, in one process: pgnn's training throughput (its DataModule, LightningM
 callbacks and TensorBoard logger, as in a normal run) against a minimal PyTorch loop on
 the same data for ``model=pgnn`` and ``model=ffnn``; data generation (control steps per
 second and seconds per environment for 1 and 2 workers) against MuJoCo's bare
-``mj_step``; and the peak memory of a training run. Prints a table and writes JSON.
+``mj_step``; the peak memory of a training run; and the wall time of the ``table1`` and
+``table2`` sweeps (fixed epochs per job) one job at a time against joblib with 2 jobs.
+Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -37,14 +39,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--epochs", type=_positive_int, default=None, help="training epochs timed (default 3)")
     parser.add_argument("--steps", type=_positive_int, default=None, help="mj_step calls timed (default 20000)")
     parser.add_argument("--workers", type=_positive_int, nargs="+", default=[1, 2], help="generation workers")
-    parser.add_argument("--skip", choices=("training", "generation", "memory"), nargs="*", default=[])
+    parser.add_argument("--sweep-epochs", type=_positive_int, default=None, help="epochs per sweep job (default 3)")
+    parser.add_argument("--sweep-jobs", type=_positive_int, default=2, help="joblib jobs of the parallel sweep")
+    parser.add_argument(
+        "--experiments",
+        nargs="+",
+        default=None,
+        help="sweeps timed (default table1 table2; --quick: table2 flat_to_incline seed 0)",
+    )
+    parser.add_argument("--skip", choices=("training", "generation", "memory", "sweep"), nargs="*", default=[])
     parser.add_argument("--out", type=pathlib.Path, default=None, help="JSON file (default outputs/bench/...)")
     parser.add_argument("--data-dir", type=pathlib.Path, default=None, help="dataset cache for the training part")
     return parser.parse_args(argv)
 
 
 def run(args: argparse.Namespace) -> dict:
-    from pgnn.benchmarks import generation, training
+    from pgnn.benchmarks import generation, sweep, training
 
     trajectories = args.trajectories or (6 if args.quick else 60)
     period = 1 if args.quick else 10
@@ -61,10 +71,31 @@ def run(args: argparse.Namespace) -> dict:
         f"scenario.envs.{args.env}.period_s={period}",
         f"paths.data_dir={data_dir}",
     ]
+    sweep_epochs = args.sweep_epochs or (1 if args.quick else 3)
+    experiments = args.experiments or (["table2"] if args.quick else ["table1", "table2"])
+    sweep_overrides = [
+        f"trainer.max_epochs={sweep_epochs}",
+        "callbacks.early_stopping=null",
+        f"paths.data_dir={data_dir.resolve()}",
+    ]
+    if args.quick:  # one scenario (the CLI cannot resize a swept scenario's envs), tiny data, one seed
+        sweep_overrides.append("scenario=flat_to_incline")
+        for env in ("flat_horizontal", "incline_horizontal"):
+            sweep_overrides += [
+                f"scenario.envs.{env}.n_trajectories={trajectories}",
+                f"scenario.envs.{env}.period_s={period}",
+            ]
+        sweep_overrides.append("seed=0")
     result: dict = {
         "when": datetime.datetime.now().isoformat(timespec="seconds"),
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpu": platform.processor()},
-        "sizes": {"env": args.env, "trajectories": trajectories, "period_s": period, "epochs": epochs},
+        "sizes": {
+            "env": args.env,
+            "trajectories": trajectories,
+            "period_s": period,
+            "epochs": epochs,
+            "sweep_epochs": sweep_epochs,
+        },
     }
     if "training" not in args.skip:
         with tempfile.TemporaryDirectory(prefix="pgnn-bench-") as tmp:
@@ -77,6 +108,11 @@ def run(args: argparse.Namespace) -> dict:
             "mj_step_per_s": generation.mj_step_rate(env_cfg, steps=steps),
             **{f"workers_{w}": generation.generation_rate(env_cfg, workers=w) for w in args.workers},
         }
+    if "sweep" not in args.skip:
+        with tempfile.TemporaryDirectory(prefix="pgnn-bench-sweep-") as tmp:
+            result["sweep"] = sweep.compare(
+                experiments, sweep_overrides, jobs=args.sweep_jobs, output_dir=pathlib.Path(tmp)
+            )
     return result
 
 
@@ -101,6 +137,16 @@ def format_table(result: dict) -> str:
             if key.startswith("workers_"):
                 rate = row["control_steps_per_s"]
                 lines.append(f"  {key.replace('_', ' = ')}: {row['seconds']:.2f} s, {rate:.0f} control steps/s")
+    if "sweep" in result:
+        sw = result["sweep"]
+        epochs = result["sizes"]["sweep_epochs"]
+        lines += ["", f"sweeps ({epochs} epochs per job): sequential vs joblib {sw['jobs']} jobs (wall s)"]
+        for name, row in sw["experiments"].items():
+            lines.append(f"  {name:10} {row['runs']:3d} runs {row['sequential_s']:9.1f} {row['parallel_s']:9.1f}")
+        lines.append(
+            f"  {'total':10} {sw['runs']:3d} runs {sw['sequential_s']:9.1f} {sw['parallel_s']:9.1f}"
+            f"  speed-up {sw['speedup']:.2f}x"
+        )
     return "\n".join(lines)
 
 

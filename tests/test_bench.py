@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from conftest import REPO
 
 
@@ -32,7 +33,11 @@ def test_quick_benchmark_writes_every_figure(tmp_path):
     assert generation["mj_step_per_s"] > 0
     for workers in (1, 2):
         assert generation[f"workers_{workers}"]["seconds"] > 0
-    assert "pgnn" in done.stdout and "mj_step" in done.stdout
+    sweep = result["sweep"]
+    assert sweep["jobs"] == 2 and sweep["experiments"]["table2"]["runs"] == sweep["runs"] == 2  # ffnn, pgnn
+    assert sweep["sequential_s"] > 0 and sweep["parallel_s"] > 0
+    assert sweep["speedup"] == sweep["sequential_s"] / sweep["parallel_s"]
+    assert "pgnn" in done.stdout and "mj_step" in done.stdout and "speed-up" in done.stdout
 
 
 def test_bad_benchmark_argument_is_rejected(tmp_path):
@@ -40,3 +45,18 @@ def test_bad_benchmark_argument_is_rejected(tmp_path):
         [sys.executable, "-m", "pgnn.bench", "--epochs", "0"], cwd=REPO, capture_output=True, text=True
     )
     assert done.returncode == 2 and "--epochs" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_sweep_benchmark_times_the_scenarios_the_sweep_runs():
+    from pgnn.benchmarks.sweep import sweep_scenarios
+
+    assert sweep_scenarios("table1", []) == ["flat", "incline", "all"]
+    assert sweep_scenarios("table2", ["seed=0"]) == ["flat_to_incline", "incline_to_flat"]
+    assert sweep_scenarios("table2", ["scenario=flat_to_incline"]) == ["flat_to_incline"]
+
+
+def test_sweep_benchmark_fails_loudly_when_a_job_fails(tmp_path):
+    from pgnn.benchmarks.sweep import run_sweep
+
+    with pytest.raises(RuntimeError, match=r"data\.batch_size"):
+        run_sweep("table2", ["seed=0", "model=ffnn", "data.batch_size=0"], sweep_dir=tmp_path / "sweep", jobs=1)
