@@ -65,6 +65,21 @@ def test_missing_job_is_reported_incomplete_not_averaged(sweep, tmp_path):
     assert "1 of 2 (**incomplete**)" in pgnn_row
 
 
+def test_a_job_found_in_two_sweeps_is_counted_once(sweep, tmp_path):
+    again = tmp_path / "again"  # e.g. Table 1 and the λ ablation both hold constant λ = 50
+    shutil.copytree(sweep, again)
+    done = _report(sweep, again, "--out", tmp_path / "report")
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "report" / "REPORT.md").read_text()
+    assert "8 of 8 expected jobs finished: complete." in text
+    assert "4 runs repeat a setting and seed already found; each is counted once:" in text
+    assert text.count("(same test MSE)") == 4
+    pgnn_row = next(line for line in text.splitlines() if line.startswith("| Flat plane | PGNN |"))
+    assert pgnn_row.split(" | ")[3] == "2"  # seeds 0 and 1, not 0, 0, 1, 1
+    rows = list(csv.DictReader((tmp_path / "report" / "results.csv").open()))
+    assert len(rows) == 4
+
+
 def test_report_on_a_directory_without_results_fails_clearly(tmp_path):
     done = _report(tmp_path)
     assert done.returncode == 2 and "no results.json under" in done.stderr and "Traceback" not in done.stderr

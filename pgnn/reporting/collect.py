@@ -77,6 +77,11 @@ class Sweep:
     unfinished: list[Unfinished]  # jobs that started (they have a .hydra config) but left no results.json
     expected_jobs: int | None  # from the sweeps' multirun.yaml, when every directory has one
     skipped: list[str]  # results.json files that could not be used, with the reason
+    repeats: list[str] = dataclasses.field(default_factory=list)  # same setting and seed again: counted once
+
+    @property
+    def finished_jobs(self) -> int:
+        return len(self.runs) + len(self.repeats)
 
 
 def collect(directories: list[pathlib.Path]) -> Sweep:
@@ -120,7 +125,41 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
             "written by python -m pgnn.train"
         )
     total = None if any(e is None for e in expected) else sum(expected)
-    return Sweep(runs=runs, unfinished=unfinished, expected_jobs=total, skipped=skipped)
+    unique, repeats = _drop_repeats(runs)
+    return Sweep(runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats)
+
+
+# What makes two runs the same experiment (not where they wrote, nor which sweep ran them).
+_SETTING_KEYS = (
+    "scenario",
+    "model",
+    "penalty",
+    "lambda_schedule",
+    "seed",
+    "split_seed",
+    "batch_size",
+    "dataset_hashes",
+)
+
+
+def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[str]]:
+    """One run per setting and seed (the first by path); a description of every repeat left out.
+
+    Two sweeps given together can hold the same job (e.g. the λ ablation's constant λ = 50
+    and Table 1's PGNN); a seed counted twice would weight the mean and shrink the spread.
+    """
+    first: dict[str, Run] = {}
+    repeats = []
+    for run in sorted(runs, key=lambda r: str(r.path)):
+        key = json.dumps({k: run.results.get(k) for k in _SETTING_KEYS}, sort_keys=True, default=str)
+        if key not in first:
+            first[key] = run
+            continue
+        kept = first[key]
+        a, b = kept.results["test"]["mse"], run.results["test"]["mse"]
+        agreement = "same test MSE" if a == b else f"test MSE {b:.6g} here, {a:.6g} there"
+        repeats.append(f"`{run.path}` repeats `{kept.path}` ({agreement})")
+    return list(first.values()), repeats
 
 
 def _expected_jobs(multirun_yaml: pathlib.Path) -> int | None:

@@ -85,7 +85,7 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
 
 
 def _completeness(sweep: Sweep) -> list[str]:
-    found = len(sweep.runs)
+    found = sweep.finished_jobs
     lines = ["## Completeness", ""]
     if sweep.expected_jobs is not None:
         status = "complete" if found >= sweep.expected_jobs and not sweep.unfinished else "**INCOMPLETE**"
@@ -97,6 +97,9 @@ def _completeness(sweep: Sweep) -> list[str]:
         lines += [f"- `{u.path}` ({u.scenario}, {u.model}, seed {u.seed})" for u in sweep.unfinished]
     if sweep.skipped:
         lines += ["", "Unusable results files:", *[f"- {s}" for s in sweep.skipped]]
+    if sweep.repeats:
+        lines += ["", f"{len(sweep.repeats)} runs repeat a setting and seed already found; each is counted once:"]
+        lines += [f"- {r}" for r in sweep.repeats]
     return [*lines, ""]
 
 
