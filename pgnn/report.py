@@ -15,7 +15,14 @@ from pgnn.errors import ConfigError
 from pgnn.reporting.collect import collect
 from pgnn.reporting.figures import ablation_plots, table_bars
 from pgnn.reporting.markdown import report_markdown, results_csv
-from pgnn.reporting.tables import PAPER_TABLE1, PAPER_TABLE2, TABLE1_SCENARIOS, TABLE2_SCENARIOS, group
+from pgnn.reporting.tables import (
+    PAPER_TABLE1,
+    PAPER_TABLE2,
+    TABLE1_SCENARIOS,
+    TABLE2_SCENARIOS,
+    ablated_scenarios,
+    group,
+)
 
 
 def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> pathlib.Path:
@@ -32,7 +39,7 @@ def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> 
         if any(c.scenario in scenarios for c in cells):
             table_bars(cells, scenarios, paper, title, out / name)
             figures.append(name)
-    if len({c.schedule for c in cells if c.model == "pgnn"}) > 1:
+    if ablated_scenarios(cells):
         figures += [p.name for p in ablation_plots(cells, out)]
     (out / "results.csv").write_text(results_csv(sweep))
     path = out / "REPORT.md"

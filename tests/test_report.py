@@ -28,6 +28,23 @@ def sweep(tmp_path_factory, data_dir):
     return root
 
 
+@pytest.fixture(scope="module")
+def ablation(tmp_path_factory, data_dir):
+    out = tmp_path_factory.mktemp("ablation")
+    args = ["-m", "model=pgnn", "lambda_schedule=constant,cold", "lambda_imp=1,50", "seed=0"]
+    args += [f"paths.data_dir={data_dir}", f"paths.output_dir={out}", "trainer.max_epochs=1"]
+    done = subprocess.run(
+        [sys.executable, "-m", "pgnn.train", *args, *TINY_ENV, *QUIET],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    (root,) = (out / "multirun").iterdir()
+    return root
+
+
 def _report(*args) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "pgnn.report", *map(str, args)], cwd=REPO, capture_output=True, text=True
@@ -78,6 +95,28 @@ def test_a_job_found_in_two_sweeps_is_counted_once(sweep, tmp_path):
     assert pgnn_row.split(" | ")[3] == "2"  # seeds 0 and 1, not 0, 0, 1, 1
     rows = list(csv.DictReader((tmp_path / "report" / "results.csv").open()))
     assert len(rows) == 4
+
+
+def test_lambda_ablation_table_and_figures_beside_the_ffnn_baseline(sweep, ablation, tmp_path):
+    done = _report(ablation, sweep, "--out", tmp_path)
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "8 of 8 expected jobs finished: complete." in text  # constant λ = 50, seed 0 is in both
+    section = text.split("## λ-schedule ablation", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| Flat plane |")]
+    labels = [row.split(" | ")[1:3] for row in rows]
+    assert labels == [
+        ["FFNN (no penalty)", "—"],
+        ["`cold(off_epochs=10.0, ramp_epochs=10.0, value=1.0)`", "1"],
+        ["`cold(off_epochs=10.0, ramp_epochs=10.0, value=50.0)`", "50"],
+        ["`constant(value=1.0)`", "1"],
+        ["`constant(value=50.0)`", "50"],
+    ]
+    assert rows[-1].split(" | ")[4] == "2"  # constant 50: seed 0 from both sweeps once, seed 1 from Table 1's
+    pgnn_row = next(line for line in text.splitlines() if line.startswith("| Flat plane | PGNN |"))
+    assert pgnn_row.split(" | ")[3] == "2"  # Table 1's row is the paper's schedule, not another λ
+    for name in ("ablation_mse_vs_lambda.png", "ablation_tradeoff.png"):
+        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG" and f"![{name}]({name})" in text
 
 
 def test_report_on_a_directory_without_results_fails_clearly(tmp_path):

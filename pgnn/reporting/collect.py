@@ -129,12 +129,11 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
     return Sweep(runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats)
 
 
-# What makes two runs the same experiment (not where they wrote, nor which sweep ran them).
+# What makes two runs the same experiment, with the λ schedule (not where they wrote, nor which sweep ran them).
 _SETTING_KEYS = (
     "scenario",
     "model",
     "penalty",
-    "lambda_schedule",
     "seed",
     "split_seed",
     "batch_size",
@@ -151,7 +150,8 @@ def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[str]]:
     first: dict[str, Run] = {}
     repeats = []
     for run in sorted(runs, key=lambda r: str(r.path)):
-        key = json.dumps({k: run.results.get(k) for k in _SETTING_KEYS}, sort_keys=True, default=str)
+        setting = {k: run.results.get(k) for k in _SETTING_KEYS}
+        key = json.dumps({**setting, "schedule": run.schedule}, sort_keys=True, default=str)  # λ 50 == 50.0
         if key not in first:
             first[key] = run
             continue

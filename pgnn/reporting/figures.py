@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pgnn.reporting.tables import SCENARIO_LABELS, Cell, main_cell
+from pgnn.reporting.tables import SCENARIO_LABELS, Cell, ablated_scenarios, main_cell
 
 
 def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title: str, path: pathlib.Path) -> None:
@@ -50,8 +50,8 @@ def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title
 
 def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.Path]:
     """Test MSE against λ per schedule, and MSE against violation rate (the trade-off)."""
-    pgnn = [c for c in cells if c.model == "pgnn"]
-    scenarios = sorted({c.scenario for c in pgnn})
+    scenarios = ablated_scenarios(cells)
+    pgnn = [c for c in cells if c.model == "pgnn" and c.scenario in scenarios]
     paths = []
     fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.4), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
@@ -82,17 +82,28 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.P
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(4.8, 3.8))
-    for cell in cells:
-        rate, mse = cell.metrics["violation_rate"].mean, cell.metrics["mse"].mean
-        if rate is None or mse is None:
-            continue
-        marker = {"ffnn": "s"}.get(cell.model, "o")
-        ax.scatter(rate, mse, marker=marker, label=f"{cell.scenario} {cell.model} {cell.schedule}", s=25)
-    ax.set_xlabel("violation rate (in-contact test samples with uᵀJq̈̂ < 0)")
-    ax.set_ylabel("average test MSE")
-    ax.set_title("accuracy vs physical consistency")
-    ax.legend(fontsize=5, loc="best")
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.6), squeeze=False)
+    for ax, scenario in zip(axes[0], scenarios, strict=True):
+        by_schedule: dict[str, list[tuple[float, Cell]]] = {}
+        for cell in (c for c in pgnn if c.scenario == scenario):
+            name, magnitude = schedule_magnitude(cell.schedule)
+            by_schedule.setdefault(name, []).append((magnitude, cell))
+        for name, points in sorted(by_schedule.items()):
+            points = [p for p in sorted(points, key=lambda p: p[0]) if p[1].metrics["mse"].mean is not None]
+            rates = [p[1].metrics["violation_rate"].mean for p in points]
+            mses = [p[1].metrics["mse"].mean for p in points]
+            ax.plot(rates, mses, marker="o", label=name)
+            for (magnitude, _), rate, mse in zip(points, rates, mses, strict=True):
+                ax.annotate(f"{magnitude:g}", (rate, mse), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        ffnn = main_cell(cells, scenario, "ffnn")
+        if ffnn and ffnn.metrics["mse"].mean is not None:
+            rate, mse = ffnn.metrics["violation_rate"].mean, ffnn.metrics["mse"].mean
+            ax.scatter([rate], [mse], marker="s", color="grey", label="FFNN", zorder=3)
+        ax.set_yscale("log")
+        ax.set_xlabel("violation rate (uᵀJ_c q̈ < 0 in contact)")
+        ax.set_ylabel("average test MSE")
+        ax.set_title(f"{SCENARIO_LABELS.get(scenario, scenario)}: accuracy vs consistency (labels: λ)", fontsize=9)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     paths.append(directory / "ablation_tradeoff.png")
     fig.savefig(paths[-1], dpi=120)

@@ -15,6 +15,7 @@ from pgnn.reporting.tables import (
     TABLE1_SCENARIOS,
     TABLE2_SCENARIOS,
     Cell,
+    ablated_scenarios,
     main_cell,
     paired_ratio,
 )
@@ -158,8 +159,8 @@ def _seeds_asked(sweep: Sweep, scenarios) -> dict[tuple[str, str], set]:
 
 
 def _ablation(cells: list[Cell]) -> list[str]:
-    pgnn = [c for c in cells if c.model == "pgnn"]
-    if len({c.schedule for c in pgnn}) < 2:
+    scenarios = ablated_scenarios(cells)
+    if not scenarios:
         return []
     lines = [
         "## λ-schedule ablation",
@@ -167,14 +168,24 @@ def _ablation(cells: list[Cell]) -> list[str]:
         "| Environment | schedule | λ | ours | seeds | violation rate | MSE contact | MSE free |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for cell in sorted(pgnn, key=lambda c: (c.scenario, *schedule_magnitude(c.schedule))):
-        _, magnitude = schedule_magnitude(cell.schedule)
-        m = cell.metrics
-        lines.append(
-            f"| {SCENARIO_LABELS.get(cell.scenario, cell.scenario)} | `{cell.schedule}` | {magnitude:g} | "
-            f"{m['mse'].format()} | {m['mse'].n} | {m['violation_rate'].format()} | "
-            f"{m['mse_contact'].format()} | {m['mse_free'].format()} |"
+    for scenario in scenarios:
+        pgnn = sorted(
+            (c for c in cells if c.model == "pgnn" and c.scenario == scenario),
+            key=lambda c: schedule_magnitude(c.schedule),
         )
+        rows = [(None, main_cell(cells, scenario, "ffnn"))]  # the baseline, when a sweep has it
+        rows += [(schedule_magnitude(c.schedule)[1], c) for c in pgnn]
+        for magnitude, cell in rows:
+            if cell is None:
+                continue
+            m = cell.metrics
+            schedule = "FFNN (no penalty)" if magnitude is None else f"`{cell.schedule}`"
+            lam = "—" if magnitude is None else f"{magnitude:g}"
+            lines.append(
+                f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | "
+                f"{m['mse'].format()} | {m['mse'].n} | {m['violation_rate'].format()} | "
+                f"{m['mse_contact'].format()} | {m['mse_free'].format()} |"
+            )
     return [*lines, ""]
 
 

@@ -106,3 +106,12 @@ def main_cell(cells: list[Cell], scenario: str, model: str) -> Cell | None:
     if paper:
         return paper[0]
     return max(matching, key=lambda c: len(c.seeds)) if matching else None
+
+
+def ablated_scenarios(cells: list[Cell]) -> list[str]:
+    """Scenarios run with more than one PGNN λ schedule: the λ ablation's."""
+    schedules: dict[str, set[str]] = defaultdict(set)
+    for cell in cells:
+        if cell.model == "pgnn":
+            schedules[cell.scenario].add(cell.schedule)
+    return sorted(scenario for scenario, found in schedules.items() if len(found) > 1)
