@@ -125,3 +125,11 @@ def test_report_on_a_directory_without_results_fails_clearly(tmp_path):
     assert not (tmp_path / "REPORT.md").exists()
     done = _report(tmp_path / "nope")
     assert done.returncode == 2 and "does not exist" in done.stderr
+
+
+def test_a_single_seed_shows_no_spread():
+    from pgnn.reporting.tables import Stat
+
+    assert Stat.of([0.0021]).format() == "0.0021"
+    assert Stat.of([0.001, 0.003]).format() == "0.002 ± 0.0014"
+    assert Stat.of([None]).format() == "—"

@@ -51,9 +51,11 @@ class Stat:
         return cls(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values))
 
     def format(self, digits: int = 4) -> str:
-        """``mean ± std`` with ``digits`` significant digits for the mean, 2 for the std."""
+        """``mean ± std`` with ``digits`` significant digits for the mean, 2 for the std; one value has no std."""
         if self.mean is None:
             return "—"
+        if self.n == 1:  # "± 0" would claim a spread of zero where none was measured
+            return f"{self.mean:.{digits}g}"
         return f"{self.mean:.{digits}g} ± {self.std:.2g}"
 
 
