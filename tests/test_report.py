@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 import subprocess
 import sys
@@ -117,6 +118,24 @@ def test_lambda_ablation_table_and_figures_beside_the_ffnn_baseline(sweep, ablat
     assert pgnn_row.split(" | ")[3] == "2"  # Table 1's row is the paper's schedule, not another λ
     for name in ("ablation_mse_vs_lambda.png", "ablation_tradeoff.png"):
         assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG" and f"![{name}]({name})" in text
+
+
+def test_a_penalty_variant_is_reported_apart_from_the_papers_pgnn(sweep, tmp_path):
+    variant = tmp_path / "second_order"
+    shutil.copytree(sweep, variant)
+    for path in variant.glob("flat/pgnn/*/*/results.json"):
+        results = json.loads(path.read_text())
+        results["penalty"]["second_order"] = True  # as model.loss.second_order=true writes it
+        path.write_text(json.dumps(results))
+    done = _report(sweep, variant, "--out", tmp_path / "report")
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "report" / "REPORT.md").read_text()
+    repeats = [line for line in text.splitlines() if " repeats `" in line]
+    assert len(repeats) == 2 and all("/ffnn/" in line for line in repeats)  # the copied FFNN runs only
+    pgnn_row = next(line for line in text.splitlines() if line.startswith("| Flat plane | PGNN |"))
+    assert pgnn_row.split(" | ")[3] == "2"  # the paper's first-order PGNN only
+    other = text.split("## Other runs", 1)[1]
+    assert "| flat | pgnn (second-order) | `constant(value=50.0)` |" in other and "| 2 |" in other
 
 
 def test_report_on_a_directory_without_results_fails_clearly(tmp_path):

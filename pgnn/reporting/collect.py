@@ -14,6 +14,7 @@ from pgnn.errors import ConfigError
 
 RESULTS_FILE = "results.json"
 RESULTS_FORMAT_VERSION = 1  # the results.json format this report reads (pgnn.train writes it)
+PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +30,13 @@ class Run:
 
     @property
     def model(self) -> str:
-        return self.results["model"]
+        """``ffnn``, ``pgnn`` (the paper's hinge on uᵀJ_c q̈), or ``pgnn`` with its penalty variant named."""
+        penalty = self.results["penalty"]
+        if not penalty["used"]:
+            return self.results["model"]
+        variant = [f"{penalty['kind']} penalty"] if penalty.get("kind", PAPER_PENALTY) != PAPER_PENALTY else []
+        variant += ["second-order"] if penalty.get("second_order") else []
+        return f"{self.results['model']} ({', '.join(variant)})" if variant else self.results["model"]
 
     @property
     def seed(self) -> int | None:

@@ -77,9 +77,10 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
         if any(c.scenario in scenarios for c in cells):
             lines += _paper_table(title, scenarios, paper, sweep, cells)
     lines += _ablation(cells)
-    extra = sorted({c.scenario for c in cells} - set(TABLE1_SCENARIOS) - set(TABLE2_SCENARIOS))
-    if extra:
-        lines += ["## Other scenarios", "", *_cell_table([c for c in cells if c.scenario in extra]), ""]
+    in_tables = set(TABLE1_SCENARIOS) | set(TABLE2_SCENARIOS)
+    other = [c for c in cells if c.scenario not in in_tables or c.model not in ("ffnn", "pgnn")]
+    if other:  # other scenarios, and penalty variants (second-order, squared hinge) beside the tables
+        lines += ["## Other runs", "", *_cell_table(other), ""]
     if figures:
         lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
     return "\n".join(lines)
