@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import pathlib
 import shutil
 import subprocess
 import sys
@@ -13,12 +14,11 @@ from conftest import REPO
 from test_train import QUIET, TINY_ENV
 
 
-@pytest.fixture(scope="module")
-def sweep(tmp_path_factory, data_dir):
-    out = tmp_path_factory.mktemp("sweep")
-    args = ["-m", "model=ffnn,pgnn", "seed=0,1", f"paths.data_dir={data_dir}", f"paths.output_dir={out}"]
+def _tiny_multirun(out, data_dir, *overrides) -> pathlib.Path:
+    """Run ``python -m pgnn.train -m <overrides>`` on tiny data for one epoch; the sweep directory."""
+    args = [*overrides, f"paths.data_dir={data_dir}", f"paths.output_dir={out}", "trainer.max_epochs=1"]
     done = subprocess.run(
-        [sys.executable, "-m", "pgnn.train", *args, "trainer.max_epochs=1", *TINY_ENV, *QUIET],
+        [sys.executable, "-m", "pgnn.train", "-m", *args, *TINY_ENV, *QUIET],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -27,23 +27,17 @@ def sweep(tmp_path_factory, data_dir):
     assert done.returncode == 0, done.stderr[-3000:]
     (root,) = (out / "multirun").iterdir()
     return root
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, data_dir):
+    return _tiny_multirun(tmp_path_factory.mktemp("sweep"), data_dir, "model=ffnn,pgnn", "seed=0,1")
 
 
 @pytest.fixture(scope="module")
 def ablation(tmp_path_factory, data_dir):
-    out = tmp_path_factory.mktemp("ablation")
-    args = ["-m", "model=pgnn", "lambda_schedule=constant,cold", "lambda_imp=1,50", "seed=0"]
-    args += [f"paths.data_dir={data_dir}", f"paths.output_dir={out}", "trainer.max_epochs=1"]
-    done = subprocess.run(
-        [sys.executable, "-m", "pgnn.train", *args, *TINY_ENV, *QUIET],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    (root,) = (out / "multirun").iterdir()
-    return root
+    overrides = ["model=pgnn", "lambda_schedule=constant,cold", "lambda_imp=1,50", "seed=0"]
+    return _tiny_multirun(tmp_path_factory.mktemp("ablation"), data_dir, *overrides)
 
 
 def _report(*args) -> subprocess.CompletedProcess:

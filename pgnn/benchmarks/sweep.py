@@ -19,8 +19,7 @@ from hydra.core.global_hydra import GlobalHydra
 
 from pgnn.benchmarks.training import compose_train
 from pgnn.data.dataset import load_dataset
-
-RESULTS_FILE = "results.json"
+from pgnn.train import RESULTS_FILE
 
 
 def sweep_scenarios(experiment: str, overrides: list[str]) -> list[str]:
@@ -34,15 +33,13 @@ def sweep_scenarios(experiment: str, overrides: list[str]) -> list[str]:
     return str(swept).split(",") if swept is not None else [str(cfg.scenario.name)]
 
 
-def prepare_datasets(experiment: str, overrides: list[str]) -> list[str]:
-    """Generate (or find cached) every dataset the experiment's jobs read; returns their hashes."""
-    hashes = []
+def prepare_datasets(experiment: str, overrides: list[str]) -> None:
+    """Generate (or find cached) every dataset the experiment's jobs read, so no timed job generates one."""
     for scenario in sweep_scenarios(experiment, overrides):
         cfg = compose_train(f"experiment={experiment}", *overrides, f"scenario={scenario}")
         for env in cfg.scenario.envs.values():
-            hashes.append(load_dataset(env, data_dir=cfg.paths.data_dir, workers=int(cfg.workers)).hash)
+            load_dataset(env, data_dir=cfg.paths.data_dir, workers=int(cfg.workers))
     GlobalHydra.instance().clear()
-    return sorted(set(hashes))
 
 
 def run_sweep(experiment: str, overrides: list[str], *, sweep_dir: pathlib.Path, jobs: int) -> dict:

@@ -55,12 +55,7 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.P
     paths = []
     fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.4), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
-        by_schedule: dict[str, list[tuple[float, Cell]]] = {}
-        for cell in (c for c in pgnn if c.scenario == scenario):
-            name, magnitude = schedule_magnitude(cell.schedule)
-            by_schedule.setdefault(name, []).append((magnitude, cell))
-        for name, points in sorted(by_schedule.items()):
-            points.sort(key=lambda p: p[0])
+        for name, points in schedule_series(pgnn, scenario).items():
             ax.errorbar(
                 [p[0] for p in points],
                 [p[1].metrics["mse"].mean for p in points],
@@ -84,12 +79,8 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.P
 
     fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.6), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
-        by_schedule: dict[str, list[tuple[float, Cell]]] = {}
-        for cell in (c for c in pgnn if c.scenario == scenario):
-            name, magnitude = schedule_magnitude(cell.schedule)
-            by_schedule.setdefault(name, []).append((magnitude, cell))
-        for name, points in sorted(by_schedule.items()):
-            points = [p for p in sorted(points, key=lambda p: p[0]) if p[1].metrics["mse"].mean is not None]
+        for name, points in schedule_series(pgnn, scenario).items():
+            points = [p for p in points if p[1].metrics["mse"].mean is not None]
             rates = [p[1].metrics["violation_rate"].mean for p in points]
             mses = [p[1].metrics["mse"].mean for p in points]
             ax.plot(rates, mses, marker="o", label=name)
@@ -109,6 +100,15 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path) -> list[pathlib.P
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def schedule_series(cells: list[Cell], scenario: str) -> dict[str, list[tuple[float, Cell]]]:
+    """A scenario's cells by schedule name, each as (λ it settles at, cell) in increasing λ."""
+    series: dict[str, list[tuple[float, Cell]]] = {}
+    for cell in (c for c in cells if c.scenario == scenario):
+        name, magnitude = schedule_magnitude(cell.schedule)
+        series.setdefault(name, []).append((magnitude, cell))
+    return {name: sorted(points, key=lambda p: p[0]) for name, points in sorted(series.items())}
 
 
 def schedule_magnitude(schedule: str) -> tuple[str, float]:
