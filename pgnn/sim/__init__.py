@@ -6,6 +6,7 @@ is internal to the simulation.
 """
 
 from pgnn.sim.circles import Circle, sample_circles
+from pgnn.sim.closed_loop import Predict, evaluate_model, mujoco_predictor
 from pgnn.sim.observation import KINDS as OBSERVATION_KINDS
 from pgnn.sim.observation import Observation
 from pgnn.sim.preview import render_preview
@@ -19,8 +20,11 @@ __all__ = [
     "SAMPLE_FIELDS",
     "Circle",
     "Observation",
+    "Predict",
     "Scene",
     "build_scene",
+    "evaluate_model",
+    "mujoco_predictor",
     "plan_joint_path",
     "render_preview",
     "rollout",
