@@ -45,7 +45,7 @@ def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> 
                 figures.append(f"{name}{suffix}.png")
         if ablated_scenarios(in_regime):
             figures += [p.name for p in ablation_plots(in_regime, out, suffix=suffix)]
-    (out / "results.csv").write_text(results_csv(sweep))
+    (out / "results.csv").write_text(results_csv(sweep, directories))
     path = out / "REPORT.md"
     path.write_text(report_markdown(sweep, cells, directories, figures))
     return path

@@ -85,14 +85,37 @@ class Unfinished:
 
 
 @dataclasses.dataclass(frozen=True)
+class Skipped:
+    """A results.json that could not be used, and why."""
+
+    path: pathlib.Path
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.reason}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Repeat:
+    """A run with the setting and seed of one already kept (``kept``), left out of the means."""
+
+    path: pathlib.Path
+    kept: pathlib.Path
+    agreement: str  # "same test MSE", or both values
+
+    def __str__(self) -> str:
+        return f"`{self.path}` repeats `{self.kept}` ({self.agreement})"
+
+
+@dataclasses.dataclass(frozen=True)
 class Sweep:
     """What a set of directories holds: finished runs, jobs without a result, and expected job counts."""
 
     runs: list[Run]
     unfinished: list[Unfinished]  # jobs that started (they have a .hydra config) but left no results.json
     expected_jobs: int | None  # from the sweeps' multirun.yaml, when every directory has one
-    skipped: list[str]  # results.json files that could not be used, with the reason
-    repeats: list[str] = dataclasses.field(default_factory=list)  # same setting and seed again: counted once
+    skipped: list[Skipped]  # results.json files that could not be used, with the reason
+    repeats: list[Repeat] = dataclasses.field(default_factory=list)  # same setting and seed again: counted once
 
     @property
     def finished_jobs(self) -> int:
@@ -124,7 +147,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
                     raise ValueError(f"status {results.get('status')!r}")
                 runs.append(Run(path=path.parent, results=results))
             except (ValueError, KeyError, TypeError) as err:
-                skipped.append(f"{path}: {err}")
+                skipped.append(Skipped(path, str(err)))
         finished = {r.path for r in runs}
         unfinished += [
             Unfinished.from_job_dir(cfg.parent.parent)
@@ -133,7 +156,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
         ]
         expected += [_expected_jobs(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
     if skipped and not runs:
-        raise ConfigError("no usable results.json: " + "; ".join(skipped))
+        raise ConfigError("no usable results.json: " + "; ".join(map(str, skipped)))
     if not runs and not unfinished:
         raise ConfigError(
             f"no results.json under {', '.join(map(str, directories))}: give sweep or run directories "
@@ -157,7 +180,7 @@ _SETTING_KEYS = (
 )
 
 
-def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[str]]:
+def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
     """One run per setting and seed (the first by path); a description of every repeat left out.
 
     Two sweeps given together can hold the same job (e.g. the λ ablation's constant λ = 50
@@ -174,7 +197,7 @@ def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[str]]:
         kept = first[key]
         a, b = kept.results["test"]["mse"], run.results["test"]["mse"]
         agreement = "same test MSE" if a == b else f"test MSE {b:.6g} here, {a:.6g} there"
-        repeats.append(f"`{run.path}` repeats `{kept.path}` ({agreement})")
+        repeats.append(Repeat(run.path, kept.path, agreement))
     return list(first.values()), repeats
 
 

@@ -10,11 +10,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pgnn.reporting.tables import SCENARIO_LABELS, Cell, ablated_scenarios, main_cell
+from pgnn.reporting.tables import SCENARIO_LABELS, Cell, Stat, ablated_scenarios, main_cell
 
 
 def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title: str, path: pathlib.Path) -> None:
-    """Ours (mean ± std over seeds) beside the paper's value, per scenario and model."""
+    """Ours (mean over seeds, bars to its 95 % CI) beside the paper's value, per scenario and model."""
     series = [
         ("ffnn", "ours", "#8c8c8c"),
         ("pgnn", "ours", "#d95f02"),
@@ -29,17 +29,17 @@ def table_bars(cells: list[Cell], scenarios: tuple[str, ...], paper: dict, title
         for scenario in scenarios:
             if source == "paper":
                 means.append(paper.get((scenario, model), np.nan))
-                errs.append(0.0)
+                errs.append((0.0, 0.0))
             else:
                 cell = main_cell(cells, scenario, model)
                 stat = cell.metrics["mse"] if cell else None
                 means.append(stat.mean if stat and stat.mean is not None else np.nan)
-                errs.append(stat.std if stat and stat.std is not None else 0.0)
+                errs.append(ci_error(stat))
         label = f"{model.upper()} ({source})"
-        yerr = None if source == "paper" else errs  # the paper gives no spread
+        yerr = None if source == "paper" else np.transpose(errs)  # the paper gives no spread
         ax.bar(x + (k - 1.5) * width, means, width, yerr=yerr, capsize=3, color=colour, label=label)
     ax.set_xticks(x, [SCENARIO_LABELS.get(s, s) for s in scenarios])
-    ax.set_ylabel("average test MSE (standardised)")
+    ax.set_ylabel("average test MSE (standardised; bars: 95 % CI)")
     ax.set_yscale("log")  # ours and the paper's differ by orders of magnitude
     ax.set_title(title)
     ax.legend(fontsize=8)
@@ -59,7 +59,7 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path, *, suffix: str = 
             ax.errorbar(
                 [p[0] for p in points],
                 [p[1].metrics["mse"].mean for p in points],
-                yerr=[p[1].metrics["mse"].std for p in points],
+                yerr=np.transpose([ci_error(p[1].metrics["mse"]) for p in points]),
                 marker="o",
                 capsize=3,
                 label=name,
@@ -100,6 +100,13 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path, *, suffix: str = 
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def ci_error(stat: Stat | None) -> tuple[float, float]:
+    """Distances from the mean down and up to the 95 % CI's bounds, for an error bar; 0 without a CI."""
+    if stat is None or stat.mean is None or stat.ci is None:
+        return 0.0, 0.0
+    return stat.mean - stat.ci.low, stat.ci.high - stat.mean
 
 
 def schedule_series(cells: list[Cell], scenario: str) -> dict[str, list[tuple[float, Cell]]]:

@@ -1,20 +1,32 @@
-"""REPORT.md and results.csv from collected runs."""
+"""REPORT.md and results.csv from collected runs.
+
+Paths in both are relative to the sources' common parent directory (see :func:`path_labeller`),
+so a report committed from one machine names no directory of that machine.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
+import os
 import pathlib
+from collections.abc import Callable
 
+from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Sweep
 from pgnn.reporting.figures import schedule_magnitude
 from pgnn.reporting.tables import (
+    ABLATION_COLUMNS,
+    METRICS,
+    OTHER_RUNS_COLUMNS,
     PAPER_TABLE1,
     PAPER_TABLE2,
+    PAPER_TABLE_COLUMNS,
     SCENARIO_LABELS,
     TABLE1_SCENARIOS,
     TABLE2_SCENARIOS,
     Cell,
+    Stat,
     ablated_scenarios,
     main_cell,
     paired_ratio,
@@ -42,8 +54,9 @@ CSV_COLUMNS = (
 )
 
 
-def results_csv(sweep: Sweep) -> str:
-    """One row per finished run."""
+def results_csv(sweep: Sweep, sources: list[pathlib.Path] | None = None) -> str:
+    """One row per finished run; ``path`` relative to the sources' common parent when ``sources`` are given."""
+    label = path_labeller(sources) if sources else str
     out = io.StringIO()
     writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS)
     writer.writeheader()
@@ -61,10 +74,29 @@ def results_csv(sweep: Sweep) -> str:
                     k: run.results.get(k)
                     for k in ("epochs_run", "best_epoch", "wall_time_s", "throughput_samples_per_s")
                 },
-                "path": str(run.path),
+                "path": label(run.path),
             }
         )
     return out.getvalue()
+
+
+def path_labeller(sources: list[pathlib.Path]) -> Callable[[pathlib.Path], str]:
+    """A function that writes a path under ``sources`` relative to their common parent directory.
+
+    The parent of the common directory when that is one of the sources (a single sweep shows
+    as ``<sweep dir name>/...``), so every label starts with the name of a source. Paths are
+    made absolute lexically (symbolic links are not resolved, as ``rglob`` found them).
+    """
+    absolute = [os.path.abspath(s) for s in sources]
+    base = os.path.commonpath(absolute)
+    if base in absolute:
+        base = os.path.dirname(base)
+
+    def label(path: pathlib.Path) -> str:
+        relative = os.path.relpath(os.path.abspath(path), base)
+        return pathlib.Path(relative).as_posix() if not relative.startswith("..") else pathlib.Path(path).name
+
+    return label
 
 
 def regimes_of(cells: list[Cell]) -> list[str]:
@@ -75,9 +107,11 @@ def regimes_of(cells: list[Cell]) -> list[str]:
 def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path], figures: list[str]) -> str:
     """The whole report: completeness, Table 1, Table 2 and the λ ablation (once per contact regime), figures."""
     regimes = regimes_of(cells)
-    lines = ["# pgnn report", "", "Sources: " + ", ".join(f"`{s}`" for s in sources), ""]
+    label = path_labeller(sources)
+    lines = ["# pgnn report", "", "Sources: " + ", ".join(f"`{label(s)}`" for s in sources)]
+    lines += ["(paths in this report are relative to the sources' common parent directory)", ""]
     lines += ["Contact regime: " + ", ".join(f"`{r}`" for r in regimes) + ' (`regime=`, README "Data").', ""]
-    lines += _completeness(sweep)
+    lines += _completeness(sweep, label)
     tables = [
         ("Table 1 — learning discontinuous dynamics", TABLE1_SCENARIOS, PAPER_TABLE1),
         ("Table 2 — generalising to a different contact normal", TABLE2_SCENARIOS, PAPER_TABLE2),
@@ -98,7 +132,7 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
     return "\n".join(lines)
 
 
-def _completeness(sweep: Sweep) -> list[str]:
+def _completeness(sweep: Sweep, label: Callable[[pathlib.Path], str]) -> list[str]:
     found = sweep.finished_jobs
     lines = ["## Completeness", ""]
     if sweep.expected_jobs is not None:
@@ -108,13 +142,20 @@ def _completeness(sweep: Sweep) -> list[str]:
         lines.append(f"{found} finished runs (no multirun.yaml to say how many were expected).")
     if sweep.unfinished:
         lines += ["", f"{len(sweep.unfinished)} jobs started but left no results.json (failed, killed or running):"]
-        lines += [f"- `{u.path}` ({u.scenario}, {u.model}, seed {u.seed})" for u in sweep.unfinished]
+        lines += [f"- `{label(u.path)}` ({u.scenario}, {u.model}, seed {u.seed})" for u in sweep.unfinished]
     if sweep.skipped:
-        lines += ["", "Unusable results files:", *[f"- {s}" for s in sweep.skipped]]
+        lines += ["", "Unusable results files:", *[f"- `{label(s.path)}`: {s.reason}" for s in sweep.skipped]]
     if sweep.repeats:
         lines += ["", f"{len(sweep.repeats)} runs repeat a setting and seed already found; each is counted once:"]
-        lines += [f"- {r}" for r in sweep.repeats]
+        lines += [f"- `{label(r.path)}` repeats `{label(r.kept)}` ({r.agreement})" for r in sweep.repeats]
     return [*lines, ""]
+
+
+CELL_NOTE = (
+    f"Each cell: mean over seeds [95 % CI of the mean: percentile bootstrap, {stats.N_RESAMPLES:,} resamples]; "
+    "a single seed shows its value alone; (n = k) where a metric is missing for some of the row's seeds. "
+    "With few seeds the bootstrap interval is narrow (with 3 it is the seeds' range)."
+)
 
 
 def _paper_table(title: str, scenarios, paper: dict, sweep: Sweep, cells: list[Cell], regime: str) -> list[str]:
@@ -127,13 +168,12 @@ def _paper_table(title: str, scenarios, paper: dict, sweep: Sweep, cells: list[C
     lines = [
         f"## {title}",
         "",
-        "Average test MSE: per-trajectory MSE of the standardised q̈, averaged over the test trajectories, "
-        "then mean ± std (ddof 1) over seeds. Violation rate: fraction of in-contact test samples with "
-        "uᵀJ_c q̈ < 0, for the model's prediction and for the ground-truth label.",
+        "Average test MSE: per-trajectory MSE of the standardised q̈, averaged over the test trajectories. "
+        "Violation rate: fraction of in-contact test samples with uᵀJ_c q̈ < 0, for the model's prediction "
+        "and for the ground-truth label. " + CELL_NOTE,
         "",
-        "| Environment | Model | ours | seeds | paper | MSE contact | MSE free | violation rate | "
-        "violation rate (truth) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Environment | Model | ours | seeds | paper | " + " | ".join(METRICS[k] for k in PAPER_TABLE_COLUMNS) + " |",
+        "|---|---|---|---|---|" + "---|" * len(PAPER_TABLE_COLUMNS),
     ]
     for scenario in scenarios:
         for model in ("ffnn", "pgnn"):
@@ -142,25 +182,47 @@ def _paper_table(title: str, scenarios, paper: dict, sweep: Sweep, cells: list[C
             reference = paper.get((scenario, model))
             paper_text = f"{reference:.3f}" if reference is not None else "—"
             if cell is None:
-                lines.append(f"| {label} | {model.upper()} | no runs (**incomplete**) | 0 | {paper_text} | | | | |")
+                empty = " |" * len(PAPER_TABLE_COLUMNS)
+                lines.append(f"| {label} | {model.upper()} | no runs (**incomplete**) | 0 | {paper_text} |{empty}")
                 continue
-            m = cell.metrics
-            n = m["mse"].n
+            n = cell.metrics["mse"].n
             wanted = len(seeds_asked.get((scenario, model), set()) | table_seeds)
             seeds = f"{n}" if n >= wanted else f"{n} of {wanted} (**incomplete**)"
             lines.append(
-                f"| {label} | {model.upper()} | {m['mse'].format()} | {seeds} | {paper_text} | "
-                f"{m['mse_contact'].format()} | {m['mse_free'].format()} | {m['violation_rate'].format()} | "
-                f"{m['violation_rate_true'].format()} |"
+                f"| {label} | {model.upper()} | {_cell(cell.metrics['mse'], n)} | {seeds} | {paper_text} | "
+                + " | ".join(_cell(cell.metrics[k], n) for k in PAPER_TABLE_COLUMNS)
+                + " |"
             )
-    lines += ["", "Paired ratio FFNN / PGNN of the average test MSE, seed by seed (> 1: PGNN better):", ""]
-    lines += ["| Environment | ours | seeds | paper |", "|---|---|---|---|"]
-    for scenario in scenarios:
-        ratio = paired_ratio(runs, scenario)
+    comparisons = [(scenario, paired_ratio(runs, scenario)) for scenario in scenarios]
+    lines += [
+        "",
+        "Paired ratio FFNN / PGNN of the average test MSE over the seeds both models finished (> 1: PGNN "
+        "better): geometric mean of the per-seed ratios [95 % percentile bootstrap CI, resampling seeds], "
+        "and the two-sided exact Wilcoxon signed-rank p of the per-seed log ratios. A comparison is "
+        f"resolved when the CI excludes 1 and p < {stats.ALPHA:g} (which needs at least 6 seeds).",
+        "",
+        "| Environment | ours | seeds | Wilcoxon p | verdict | paper |",
+        "|---|---|---|---|---|---|",
+    ]
+    for scenario, ratio in comparisons:
         ffnn, pgnn = paper.get((scenario, "ffnn")), paper.get((scenario, "pgnn"))
         paper_ratio = f"{ffnn / pgnn:.2f}" if ffnn and pgnn else "—"
-        lines.append(f"| {SCENARIO_LABELS.get(scenario, scenario)} | {ratio.format(3)} | {ratio.n} | {paper_ratio} |")
+        p_text = f"{ratio.p_value:.3g}" if ratio.p_value is not None else "—"
+        lines.append(
+            f"| {SCENARIO_LABELS.get(scenario, scenario)} | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | "
+            f"{ratio.n} | {p_text} | {stats.verdict(ratio)} | {paper_ratio} |"
+        )
+    lines += ["", "In words:", ""]
+    lines += [
+        f"- {SCENARIO_LABELS.get(scenario, scenario)}: {stats.describe(ratio)}" for scenario, ratio in comparisons
+    ]
     return [*lines, ""]
+
+
+def _cell(stat: Stat, n_row: int) -> str:
+    """A table cell: mean [95 % CI], with its n where that differs from the row's number of seeds."""
+    text = stat.format()
+    return f"{text} (n = {stat.n})" if stat.mean is not None and stat.n != n_row else text
 
 
 def _seeds_asked(sweep: Sweep, scenarios, regime: str) -> dict[tuple[str, str], set]:
@@ -179,8 +241,10 @@ def _ablation(cells: list[Cell], suffix: str = "") -> list[str]:
     lines = [
         f"## λ-schedule ablation{suffix}",
         "",
-        "| Environment | schedule | λ | ours | seeds | violation rate | MSE contact | MSE free |",
-        "|---|---|---|---|---|---|---|---|",
+        CELL_NOTE,
+        "",
+        "| Environment | schedule | λ | ours | seeds | " + " | ".join(METRICS[k] for k in ABLATION_COLUMNS) + " |",
+        "|---|---|---|---|---|" + "---|" * len(ABLATION_COLUMNS),
     ]
     for scenario in scenarios:
         pgnn = sorted(
@@ -193,24 +257,31 @@ def _ablation(cells: list[Cell], suffix: str = "") -> list[str]:
             if cell is None:
                 continue
             m = cell.metrics
+            n = m["mse"].n
             schedule = "FFNN (no penalty)" if magnitude is None else f"`{cell.schedule}`"
             lam = "—" if magnitude is None else f"{magnitude:g}"
             lines.append(
-                f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | "
-                f"{m['mse'].format()} | {m['mse'].n} | {m['violation_rate'].format()} | "
-                f"{m['mse_contact'].format()} | {m['mse_free'].format()} |"
+                f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | {_cell(m['mse'], n)} | {n} | "
+                + " | ".join(_cell(m[k], n) for k in ABLATION_COLUMNS)
+                + " |"
             )
     return [*lines, ""]
 
 
 def _cell_table(cells: list[Cell]) -> list[str]:
     lines = [
-        "| scenario | model | schedule | ours | seeds | violation rate | regime |",
-        "|---|---|---|---|---|---|---|",
+        CELL_NOTE,
+        "",
+        "| scenario | model | schedule | ours | seeds | "
+        + " | ".join(METRICS[k] for k in OTHER_RUNS_COLUMNS)
+        + " | regime |",
+        "|---|---|---|---|---|" + "---|" * len(OTHER_RUNS_COLUMNS) + "---|",
     ]
     for c in cells:
+        n = c.metrics["mse"].n
         lines.append(
-            f"| {c.scenario} | {c.model} | `{c.schedule}` | {c.metrics['mse'].format()} | {c.metrics['mse'].n} | "
-            f"{c.metrics['violation_rate'].format()} | `{c.regime}` |"
+            f"| {c.scenario} | {c.model} | `{c.schedule}` | {_cell(c.metrics['mse'], n)} | {n} | "
+            + " | ".join(_cell(c.metrics[k], n) for k in OTHER_RUNS_COLUMNS)
+            + f" | `{c.regime}` |"
         )
     return lines

@@ -1,4 +1,4 @@
-"""Aggregating runs into the paper's tables: mean ± std over seeds, paired FFNN/PGNN ratios."""
+"""Aggregating runs into the paper's tables: mean and 95 % CI over seeds, paired FFNN/PGNN ratios."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import dataclasses
 import statistics
 from collections import defaultdict
 
+from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import NO_REGIME, Run
 
 # Average test MSE (standardised units) from the paper, (scenario, model) -> value.
@@ -32,31 +33,50 @@ SCENARIO_LABELS = {
     "flat_to_incline": "Flat → 45°",
     "incline_to_flat": "45° → flat",
 }
-METRICS = ("mse", "mse_contact", "mse_free", "violation_rate", "violation_rate_true", "violation_mean")
+# Test metrics aggregated over seeds (keys of results.json's "test") and their column headings. A key
+# added here is aggregated for every cell; runs whose results.json lack it count as missing values
+# (the cell shows "—", or its smaller n). The tables below pick their columns from these keys.
+METRICS = {
+    "mse": "average test MSE",
+    "mse_contact": "MSE contact",
+    "mse_free": "MSE free",
+    "violation_rate": "violation rate",
+    "violation_rate_true": "violation rate (truth)",
+    "violation_mean": "mean violation",
+}
+PAPER_TABLE_COLUMNS = ("mse_contact", "mse_free", "violation_rate", "violation_rate_true")  # after "ours" (mse)
+ABLATION_COLUMNS = ("violation_rate", "mse_contact", "mse_free")
+OTHER_RUNS_COLUMNS = ("violation_rate",)
 
 
 @dataclasses.dataclass(frozen=True)
 class Stat:
-    """Mean and sample standard deviation (ddof = 1; 0 for a single value) over seeds."""
+    """One metric over seeds: mean, sample standard deviation (ddof = 1; 0 for one value), n, 95 % CI.
+
+    ``ci`` is the percentile bootstrap CI of the mean (:func:`pgnn.reporting.statistics.bootstrap_mean_ci`);
+    None for fewer than two values.
+    """
 
     mean: float | None
     std: float | None
     n: int
+    ci: stats.Interval | None = None
 
     @classmethod
     def of(cls, values: list[float | None]) -> Stat:
+        """The statistics of ``values``, missing values (None) left out."""
         values = [v for v in values if v is not None]
         if not values:
             return cls(None, None, 0)
-        return cls(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values))
+        std = statistics.stdev(values) if len(values) > 1 else 0.0
+        return cls(statistics.fmean(values), std, len(values), stats.bootstrap_mean_ci(values))
 
     def format(self, digits: int = 4) -> str:
-        """``mean ± std`` with ``digits`` significant digits for the mean, 2 for the std; one value has no std."""
-        if self.mean is None:
-            return "—"
-        if self.n == 1:  # "± 0" would claim a spread of zero where none was measured
-            return f"{self.mean:.{digits}g}"
-        return f"{self.mean:.{digits}g} ± {self.std:.2g}"
+        """``mean [low, high]`` (the 95 % CI), ``digits`` significant digits for the mean; one value alone.
+
+        A single value has no interval: ``[x, x]`` would claim a spread of zero where none was measured.
+        """
+        return stats.format_estimate(self.mean, self.ci, digits)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,19 +107,29 @@ def group(runs: list[Run]) -> list[Cell]:
     return cells
 
 
-def paired_ratio(runs: list[Run], scenario: str, pgnn_schedule: str | None = None) -> Stat:
-    """FFNN test MSE / PGNN test MSE, seed by seed, over the seeds both models finished.
+def paired_ratio(
+    runs: list[Run], scenario: str, pgnn_schedule: str | None = None, *, metric: str = "mse"
+) -> stats.PairedRatio:
+    """FFNN / PGNN of a test metric, paired by seed: geometric mean, bootstrap CI and Wilcoxon p.
 
+    Pairs are the seeds both models finished in ``scenario`` (give ``runs`` of one contact
+    regime); a seed where either value is missing or not > 0 has no ratio and is left out.
     ``pgnn_schedule`` picks one PGNN schedule when a sweep has several; by default the
     paper's (constant λ = 50) when present, else the most common one for the scenario.
+    See :func:`pgnn.reporting.statistics.paired_ratio` for why the mean is geometric.
     """
-    ffnn = {r.seed: r.results["test"]["mse"] for r in runs if r.scenario == scenario and r.model == "ffnn"}
+    ffnn = {r.seed: r.results["test"].get(metric) for r in runs if r.scenario == scenario and r.model == "ffnn"}
     pgnn_runs = [r for r in runs if r.scenario == scenario and r.model == "pgnn"]
     if pgnn_schedule is None and pgnn_runs:
         schedules = [r.schedule for r in pgnn_runs]
         pgnn_schedule = PAPER_SCHEDULE if PAPER_SCHEDULE in schedules else max(set(schedules), key=schedules.count)
-    pgnn = {r.seed: r.results["test"]["mse"] for r in pgnn_runs if r.schedule == pgnn_schedule}
-    return Stat.of([ffnn[s] / pgnn[s] for s in sorted(set(ffnn) & set(pgnn), key=str) if pgnn[s] > 0])
+    pgnn = {r.seed: r.results["test"].get(metric) for r in pgnn_runs if r.schedule == pgnn_schedule}
+    seeds = [s for s in sorted(set(ffnn) & set(pgnn), key=str) if _positive(ffnn[s]) and _positive(pgnn[s])]
+    return stats.paired_ratio([ffnn[s] for s in seeds], [pgnn[s] for s in seeds])
+
+
+def _positive(value: float | None) -> bool:
+    return value is not None and value > 0
 
 
 PAPER_SCHEDULE = "constant(value=50.0)"  # the paper's PGNN: λ = 50 for all epochs
