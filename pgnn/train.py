@@ -7,7 +7,9 @@ thin Hydra entry point. A run leaves TensorBoard logs, checkpoints, a test figur
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import functools
 import hashlib
 import json
 import logging
@@ -18,30 +20,37 @@ import secrets
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import hydra
 import lightning.pytorch as L
 import torch
 from hydra.errors import InstantiationException
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from pgnn import locks
 from pgnn.atomic import write_json_atomic
-from pgnn.callbacks.lambda_schedule import LambdaScheduleCallback
-from pgnn.callbacks.progress import format_duration
+from pgnn.callbacks.figures import TestTrajectoryFigure
+from pgnn.callbacks.lambda_schedule import LambdaSchedules
+from pgnn.callbacks.members import CheckpointRule, MemberIO, Members, StoppingRule
+from pgnn.callbacks.progress import ProgressLog, format_duration
 from pgnn.callbacks.throughput import Throughput
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
-from pgnn.modules.checkpoint import read_checkpoint
-from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.checkpoint import merge_member_checkpoints, read_checkpoint, write_checkpoint
+from pgnn.modules.member_group import ADAM_FIXED, AdamSettings, MemberGroup, MemberSpec
 from pgnn.reporting.collect import RESULTS_FORMAT_VERSION
 
 RESULTS_FILE = "results.json"
 ATTEMPT_FILE = "attempt.json"  # the config hash of a run that started here, for resuming a killed sweep
 LOCK_FILE = "train.lock"  # held while a process trains in the directory
 _NOT_RESULT_SETTINGS = ("hydra", "output_dir", "resume", "workers", "paths")  # where/how, not what
+# callbacks.* entries pgnn applies per member (pgnn.callbacks.members); any other entry with a
+# _target_ is a Lightning callback of the process that trains the group
+_MEMBER_CALLBACKS = ("early_stopping", "model_checkpoint", "test_figure", "progress_log")
+_MONITORED = ("val/mse", "val/l_imp", "val/violation_rate")
 
 log = logging.getLogger(__name__)
 
@@ -77,16 +86,15 @@ def member_group_key(cfg: DictConfig) -> str:
     return hashlib.sha256(json.dumps(shared, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def train_members(cfgs: list[DictConfig]) -> list[dict[str, Any]]:
-    """Train runs that share a ``member_group_key``; each writes its own directory as ``train`` does.
+def train_members(cfgs: list[DictConfig]) -> list[dict[str, Any] | Exception]:
+    """Train runs that share a ``member_group_key`` as one stacked group; each writes its own directory.
 
-    Returns:
-        Each run's results (``results.json`` content, or ``{"status": "busy", ...}``), in the order given.
+    Each run's slot holds its ``results.json`` content (or ``{"status": "busy", ...}`` when another
+    process trains it), or the exception that ended it alone (``ConfigError``, ``NonFiniteLossError``,
+    ``CheckpointError``); the others are unaffected. An error of the whole group (the data cannot be
+    generated, ...) is raised.
     """
-    keys = {member_group_key(cfg) for cfg in cfgs}
-    if len(keys) > 1:
-        raise ValueError(f"runs of {len(keys)} different groups given to train_members")
-    return [train(cfg)[0] for cfg in cfgs]
+    return _train_group(cfgs)[0]
 
 
 def finished_results(out_dir: pathlib.Path, config_hash: str) -> dict | None:
@@ -153,6 +161,14 @@ def check_config(cfg: DictConfig) -> None:
         raise ConfigError(f"model.loss.second_order = {cfg.model.loss.second_order!r} is invalid: true or false")
     if not isinstance(OmegaConf.select(cfg, "trainer.compile", default=True), bool):
         raise ConfigError(f"trainer.compile = {cfg.trainer.compile!r} is invalid: true or false")
+    for key in ("early_stopping", "model_checkpoint"):
+        node = OmegaConf.select(cfg, f"callbacks.{key}")
+        if node is None:
+            continue
+        if node.get("mode", "min") not in ("min", "max"):
+            raise ConfigError(f"callbacks.{key}.mode = {node.mode!r} is invalid: min or max")
+        if node.get("monitor", "val/mse") not in _MONITORED:
+            raise ConfigError(f"callbacks.{key}.monitor = {node.monitor!r} is invalid: allowed {list(_MONITORED)}")
 
 
 def schedule_params(cfg: DictConfig) -> dict[str, Any]:
@@ -185,67 +201,162 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
         split_seed=cfg.data.split_seed,
         test_fraction=cfg.data.test_fraction,
         val_fraction=cfg.data.val_fraction,
-        shuffle_seed=cfg.seed if cfg.seed is not None else 0,
+        shuffle_seeds=[cfg.seed if cfg.seed is not None else 0],
         steps_per_block=cfg.data.steps_per_block,
     )
+
+
+def adam_settings(cfg: DictConfig) -> AdamSettings:
+    """``model.optimizer`` as the member step's Adam settings.
+
+    Raises:
+        ConfigError: another optimiser, or an Adam option the member step does not implement.
+    """
+    try:
+        factory = hydra.utils.instantiate(cfg.model.optimizer)
+    except InstantiationException as err:
+        raise ConfigError(f"model.optimizer cannot be built: {err}") from None
+    func = factory.func if isinstance(factory, functools.partial) else factory
+    if func is not torch.optim.Adam:
+        raise ConfigError(
+            f"model.optimizer = {getattr(func, '__qualname__', func)!r} is invalid: the training step implements "
+            "torch.optim.Adam only"
+        )
+    options = dict(factory.keywords) if isinstance(factory, functools.partial) else {}
+    for key, default in ADAM_FIXED.items():
+        if options.pop(key, default) != default:
+            raise ConfigError(f"model.optimizer.{key} = {cfg.model.optimizer[key]!r} is invalid: only {default!r}")
+    unknown = set(options) - {"lr", "betas", "eps", "foreach", "capturable", "fused"}
+    if unknown:
+        raise ConfigError(f"model.optimizer: {sorted(unknown)} are not supported (lr, betas, eps are)")
+    betas = tuple(float(b) for b in options.get("betas", (0.9, 0.999)))
+    return AdamSettings(lr=float(options.get("lr", 1e-3)), betas=betas, eps=float(options.get("eps", 1e-8)))
 
 
 def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fit on the scenario's train envs, early-stop on val MSE, test the best checkpoint, write results.
 
+    A group of one member (``train_members``): the same training, checkpoints and results.
+
     Returns:
-        (results, objects): the ``results.json`` content and the trainer, module, datamodule.
+        (results, objects): the ``results.json`` content and the trainer, module (the group), datamodule.
 
     Raises:
         ConfigError: bad config, before training starts.
         NonFiniteLossError: the loss became NaN/inf (no results.json is written).
     """
+    outcomes, objects = _train_group([cfg])
+    if isinstance(outcomes[0], Exception):
+        raise outcomes[0]
+    return outcomes[0], objects
+
+
+@dataclass
+class _Member:
+    """One run of a group being trained."""
+
+    index: int  # in the caller's list
+    cfg: DictConfig
+    out_dir: pathlib.Path
+    config_hash: str
+    schedule: Any
+    resume: str | None = None
+    resume_epoch: int | None = None
+
+
+def _train_group(cfgs: list[DictConfig]) -> tuple[list[dict[str, Any] | Exception], dict[str, Any]]:
     t_start = time.perf_counter()
-    check_config(cfg)
-    schedule = build_schedule(cfg)
-    if cfg.get("torch_threads") is not None:
-        torch.set_num_threads(cfg.torch_threads)
-    out_dir = pathlib.Path(cfg.output_dir)
-    config_hash = run_config_hash(cfg)
-    if cfg.resume is not None:
-        read_checkpoint(cfg.resume)  # a missing or truncated file fails here, naming it
-    datamodule = build_datamodule(cfg)  # checks the data settings before the directory is made
-    out_dir.mkdir(parents=True, exist_ok=True)
+    keys = {member_group_key(cfg) for cfg in cfgs}
+    if len(keys) > 1:
+        raise ValueError(f"runs of {len(keys)} different groups given to train_members")
+    outcomes: list[dict[str, Any] | Exception | None] = [None] * len(cfgs)
+    members: list[_Member] = []
+    for index, cfg in enumerate(cfgs):
+        try:
+            check_config(cfg)
+            schedule = build_schedule(cfg)
+            adam_settings(cfg)
+            if cfg.resume is not None:
+                read_checkpoint(cfg.resume)  # a missing or truncated file fails here, naming it
+        except ConfigError as err:
+            outcomes[index] = err
+            continue
+        members.append(_Member(index, cfg, pathlib.Path(cfg.output_dir), run_config_hash(cfg), schedule))
+    if not members:
+        return outcomes, {}
+    first = members[0].cfg
+    if first.get("torch_threads") is not None:
+        torch.set_num_threads(first.torch_threads)
     try:
-        with locks.exclusive(out_dir / LOCK_FILE, wait=False):
-            return _fit_and_test(cfg, out_dir, config_hash, schedule, datamodule, t_start)
-    except locks.LockHeld as held:
-        log.warning(
-            "skipping %s: another process is training this job (pid %s on %s since %s); its files were not touched",
-            out_dir,
-            held.holder.get("pid", "?"),
-            held.holder.get("host", "?"),
-            held.holder.get("since", "?"),
-        )
-        return {"status": "busy", "held_by": held.holder}, {}
+        datamodule = build_datamodule(first)  # checks the data settings before any directory is made
+    except ConfigError as err:
+        for m in members:
+            outcomes[m.index] = err
+        return outcomes, {}
+    objects: dict[str, Any] = {}
+    with contextlib.ExitStack() as held:
+        pending = []
+        for m in members:
+            m.out_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                held.enter_context(locks.exclusive(m.out_dir / LOCK_FILE, wait=False))
+            except locks.LockHeld as busy:
+                log.warning(
+                    "skipping %s: another process is training this job (pid %s on %s since %s); its files were not "
+                    "touched",
+                    m.out_dir,
+                    busy.holder.get("pid", "?"),
+                    busy.holder.get("host", "?"),
+                    busy.holder.get("since", "?"),
+                )
+                outcomes[m.index] = {"status": "busy", "held_by": busy.holder}
+                continue
+            finished = finished_results(m.out_dir, m.config_hash)
+            if finished is not None:
+                log.info("skipping %s: it already finished with this config", m.out_dir)
+                outcomes[m.index] = finished
+                continue
+            try:
+                m.resume = m.cfg.resume if m.cfg.resume is not None else previous_attempt(m.out_dir, m.config_hash)
+                if m.resume is not None:
+                    m.resume_epoch = int(read_checkpoint(m.resume)["epoch"])  # a bad file fails here, naming it
+                    log.info("resuming %s from %s", m.out_dir, m.resume)
+            except Exception as err:  # CheckpointError: this member alone
+                outcomes[m.index] = err
+                continue
+            pending.append(m)
+        if not pending:
+            return outcomes, {}
+        for m in pending:
+            log.info(
+                "run: scenario %s (train %s, test %s), model %s, λ schedule %s, seed %s -> %s",
+                m.cfg.scenario.name,
+                ", ".join(m.cfg.scenario.train),
+                ", ".join(m.cfg.scenario.test),
+                m.cfg.model.name,
+                m.cfg.lambda_schedule.name if m.cfg.model.use_penalty else "none",
+                m.cfg.seed,
+                m.out_dir,
+            )
+            write_json_atomic(m.out_dir / ATTEMPT_FILE, {"config_hash": m.config_hash})
+        try:
+            _load_data(first, datamodule)
+        except ConfigError as err:
+            for m in pending:
+                outcomes[m.index] = err
+            return outcomes, {}
+        # members continue in lockstep: those resuming from one epoch together, the new ones together
+        by_epoch: dict[int | None, list[_Member]] = {}
+        for m in pending:
+            by_epoch.setdefault(m.resume_epoch, []).append(m)
+        for part in by_epoch.values():
+            results, objects = _fit_and_test(part, datamodule, t_start)
+            for m, outcome in zip(part, results, strict=True):
+                outcomes[m.index] = outcome
+    return outcomes, objects
 
 
-def _fit_and_test(cfg: DictConfig, out_dir: pathlib.Path, config_hash: str, schedule, datamodule, t_start: float):
-    """``train`` once it holds the run directory's lock: skip, resume or start, then fit, test and write results."""
-    finished = finished_results(out_dir, config_hash)
-    if finished is not None:
-        log.info("skipping %s: it already finished with this config", out_dir)
-        return finished, {}
-    resume = cfg.resume if cfg.resume is not None else previous_attempt(out_dir, config_hash)
-    if resume is not None:
-        read_checkpoint(resume)  # a missing or truncated file fails here, naming it
-        log.info("resuming from %s", resume)
-    log.info(
-        "run: scenario %s (train %s, test %s), model %s, λ schedule %s, seed %s -> %s",
-        cfg.scenario.name,
-        ", ".join(cfg.scenario.train),
-        ", ".join(cfg.scenario.test),
-        cfg.model.name,
-        cfg.lambda_schedule.name if cfg.model.use_penalty else "none",
-        cfg.seed,
-        out_dir,
-    )
-    write_json_atomic(out_dir / ATTEMPT_FILE, {"config_hash": config_hash})
+def _load_data(cfg: DictConfig, datamodule: ContactDataModule) -> None:
     datamodule.setup("fit")  # loads or generates the data; the module needs the train statistics
     for name, dataset in datamodule.datasets.items():
         log.info("data: %s (%d samples) from %s", name, len(dataset.arrays["t"]), dataset.path)
@@ -258,106 +369,193 @@ def _fit_and_test(cfg: DictConfig, out_dir: pathlib.Path, config_hash: str, sche
             f"the data has {in_dim} inputs and {out_dim} targets"
         )
 
-    if cfg.seed is not None:  # seed 0 is a seed; seed after data loading so a cached/generated dataset agree
-        L.seed_everything(cfg.seed, workers=True, verbose=False)
-    use_penalty = bool(cfg.model.use_penalty)
-    module = DynamicsModule(
-        net=hydra.utils.instantiate(cfg.model.net),
-        optimizer=hydra.utils.instantiate(cfg.model.optimizer),
-        use_penalty=use_penalty,
-        lambda_imp=float(schedule(0)),
-        penalty=cfg.model.loss.penalty,
-        second_order=cfg.model.loss.second_order,
-        net_cfg=OmegaConf.to_container(cfg.model.net, resolve=True),
+
+def _member_rules(cfg: DictConfig) -> tuple[StoppingRule | None, CheckpointRule | None]:
+    stopping = OmegaConf.select(cfg, "callbacks.early_stopping")
+    checkpointing = OmegaConf.select(cfg, "callbacks.model_checkpoint")
+    stop = None
+    if stopping is not None:
+        stop = StoppingRule(
+            monitor=str(stopping.get("monitor", "val/mse")),
+            mode=str(stopping.get("mode", "min")),
+            patience=int(stopping.patience),
+            min_delta=float(stopping.get("min_delta", 0.0)),
+        )
+    ckpt = None
+    if checkpointing is not None:
+        ckpt = CheckpointRule(
+            filename=str(checkpointing.get("filename", "best-{epoch:03d}")),
+            monitor=str(checkpointing.get("monitor", "val/mse")),
+            mode=str(checkpointing.get("mode", "min")),
+            save_last=bool(checkpointing.get("save_last", True)),
+        )
+    return stop, ckpt
+
+
+def _checkpoint_dir(m: _Member) -> pathlib.Path | None:
+    if OmegaConf.select(m.cfg, "callbacks.model_checkpoint") is None:
+        return None
+    if m.resume is not None:  # keep writing into the resumed run's checkpoint dir, as its best path is there
+        return pathlib.Path(m.resume).resolve().parent
+    return pathlib.Path(m.cfg.callbacks.model_checkpoint.dirpath)
+
+
+def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start: float):
+    """Train ``members`` as one stacked group (all new, or all resuming from one epoch), test, write results."""
+    cfg = members[0].cfg
+    nets, specs = [], []
+    for m in members:
+        if m.cfg.seed is not None:  # seed 0 is a seed; after data loading, so a cached/generated dataset agree
+            L.seed_everything(m.cfg.seed, workers=True, verbose=False)
+        nets.append(hydra.utils.instantiate(m.cfg.model.net))
+        specs.append(
+            MemberSpec(
+                use_penalty=bool(m.cfg.model.use_penalty),
+                penalty=m.cfg.model.loss.penalty,
+                second_order=bool(m.cfg.model.loss.second_order),
+                hparams={
+                    "use_penalty": bool(m.cfg.model.use_penalty),
+                    "lambda_imp": float(m.schedule(0)),
+                    "penalty": m.cfg.model.loss.penalty,
+                    "second_order": bool(m.cfg.model.loss.second_order),
+                    "net_cfg": OmegaConf.to_container(m.cfg.model.net, resolve=True),
+                    "batch_size": int(m.cfg.data.batch_size),
+                    "dataset_hashes": {env: datamodule.hashes[env] for env in m.cfg.scenario.train},
+                },
+            )
+        )
+    module = MemberGroup(
+        nets=nets,
+        specs=specs,
+        adam=adam_settings(cfg),
         batch_size=cfg.data.batch_size,
-        dataset_hashes={env: datamodule.hashes[env] for env in cfg.scenario.train},
         compile_step=OmegaConf.select(cfg, "trainer.compile", default=True),
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
+    datamodule.shuffle_seeds = [m.cfg.seed if m.cfg.seed is not None else 0 for m in members]
 
-    if resume is not None and OmegaConf.select(cfg, "callbacks.model_checkpoint") is not None:
-        # Continue writing into the resumed run's checkpoint dir: Lightning restores the best-checkpoint
-        # bookkeeping (best score, top-k) only when the directory is unchanged.
-        with open_dict(cfg):
-            cfg.callbacks.model_checkpoint.dirpath = str(pathlib.Path(resume).resolve().parent)
-    throughput = Throughput()
-    callbacks: list[L.Callback] = [
-        hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None
+    loggers = [
+        [hydra.utils.instantiate(c) for c in (m.cfg.get("logger") or {}).values() if c is not None] for m in members
     ]
+    for logger_list, spec in zip(loggers, specs, strict=True):
+        for logger in logger_list:
+            logger.log_hyperparams({k: v for k, v in spec.hparams.items() if k != "net_cfg"})
+    stopping, checkpointing = _member_rules(cfg)
+    io = [MemberIO(_checkpoint_dir(m), own, str(m.out_dir)) for m, own in zip(members, loggers, strict=True)]
+    members_cb = Members(io=io, stopping=stopping, checkpointing=checkpointing)
+    throughput = Throughput()
+    callbacks: list[L.Callback] = [LambdaSchedules([m.schedule if m.cfg.model.use_penalty else None for m in members])]
+    callbacks.append(members_cb)
+    if OmegaConf.select(cfg, "callbacks.progress_log") is not None:
+        callbacks.append(ProgressLog(members=members_cb))
     callbacks.append(throughput)
-    if use_penalty:
-        callbacks.append(LambdaScheduleCallback(schedule))
-    loggers = [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
+    figure = OmegaConf.select(cfg, "callbacks.test_figure")
+    if figure is not None:
+        callbacks.append(
+            TestTrajectoryFigure(
+                filename=figure.get("filename"), output_dirs=[m.out_dir for m in members], loggers=loggers
+            )
+        )
+    for name, c in (cfg.get("callbacks") or {}).items():
+        if name not in _MEMBER_CALLBACKS and c is not None:
+            callbacks.append(hydra.utils.instantiate(c))
     trainer_cfg = OmegaConf.to_container(cfg.trainer, resolve=True)
-    trainer_cfg.pop("compile", None)  # pgnn's own setting (the module's compiled step), not a Trainer argument
-    trainer: L.Trainer = hydra.utils.instantiate(trainer_cfg, callbacks=callbacks, logger=loggers or False)
+    trainer_cfg.pop("compile", None)  # pgnn's own setting (the member step), not a Trainer argument
+    trainer_cfg["enable_checkpointing"] = False  # each member's checkpoints are written by Members
+    trainer: L.Trainer = hydra.utils.instantiate(trainer_cfg, callbacks=callbacks, logger=False)
+    if str(trainer.precision) not in ("32-true", "64-true"):
+        raise ConfigError(f"trainer.precision = {trainer.precision} is invalid: allowed 32-true, 64-true")
 
-    trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
-    # No val/mse when a resumed run had no epoch left (killed while testing): nothing to check then.
-    if not math.isfinite(float(trainer.callback_metrics.get("val/mse", 0.0))):
-        raise NonFiniteLossError(f"validation MSE is not finite after epoch {trainer.current_epoch - 1}")
-    ckpt_cb = trainer.checkpoint_callback
-    best_path = ckpt_cb.best_model_path if ckpt_cb is not None else ""
-    # read before testing: loading the best checkpoint restores the callbacks' state of that epoch
-    early_stopping = trainer.early_stopping_callback
-    stopped_early = bool(early_stopping is not None and early_stopping.stopped_epoch)
-    trainer.test(module, datamodule=datamodule, ckpt_path=best_path or None, verbose=False)
+    resume_file = None
+    if members[0].resume is not None:
+        merged = merge_member_checkpoints([read_checkpoint(m.resume) for m in members], module, members_cb.state_key)
+        resume_file = pathlib.Path(members[0].resume).with_name(f".group-resume-{os.getpid()}.ckpt")
+        write_checkpoint(merged, resume_file)
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume_file) if resume_file else None)
+    finally:
+        if resume_file is not None:
+            resume_file.unlink(missing_ok=True)
 
-    best_epoch = None
-    if best_path:
-        best_epoch = int(read_checkpoint(best_path)["epoch"])
+    records = members_cb.records
+    for k, record in enumerate(records):
+        if record.failure is None and record.best_path:  # test the best epoch's weights
+            module.load_member_weights(k, read_checkpoint(record.best_path)["state_dict"])
+    trainer.test(module, datamodule=datamodule, verbose=False)
+
     env_names = datamodule.env_names
-    test = dict(module.test_metrics)
-    test["per_env"] = {env_names[i]: m for i, m in test.get("per_env", {}).items()}
-    results = {
-        "status": "ok",
-        "format_version": RESULTS_FORMAT_VERSION,
-        "config_hash": config_hash,
-        "scenario": cfg.scenario.name,
-        "regime": cfg.regime.regime,  # conf/regime/<name>.yaml, merged onto every env of the scenario
-        "train_envs": list(cfg.scenario.train),
-        "test_envs": list(cfg.scenario.test),
-        "model": cfg.model.name,
-        "penalty": {
-            "used": use_penalty,
-            "kind": cfg.model.loss.penalty,
-            "second_order": cfg.model.loss.second_order,
-        },
-        "lambda_schedule": {"name": cfg.lambda_schedule.name, **schedule_params(cfg)},
-        "seed": cfg.seed,
-        "split_seed": cfg.data.split_seed,
-        "batch_size": cfg.data.batch_size,
-        "torch_threads": torch.get_num_threads(),
-        "dataset_hashes": datamodule.hashes,
-        "n_samples": {part: int(t["x"].shape[0]) for part, t in datamodule.parts.items()},
-        "epochs_run": int(trainer.current_epoch),
-        "best_epoch": best_epoch,  # 0-based epoch of the checkpoint that was tested
-        "best_val_mse": float(ckpt_cb.best_model_score) if ckpt_cb and ckpt_cb.best_model_score is not None else None,
-        "stopped_early": stopped_early,
-        "resumed_from": resume,
-        "training_step": module.training_step_info,  # kind compiled/eager, fallback_reason, compile_s
-        "wall_time_s": time.perf_counter() - t_start,
-        "train_time_s": throughput.seconds,
-        "throughput_samples_per_s": throughput.samples_per_second,
-        "throughput_per_epoch": throughput.epoch_rates,
-        "checkpoint": best_path,
-        "test": test,
-    }
-    results = _json_safe(results)
-    write_json_atomic(out_dir / RESULTS_FILE, results)
-    log.info(
-        "%s/%s seed %s: test mse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
-        results["scenario"],
-        results["model"],
-        results["seed"],
-        test["mse"],
-        test["violation_rate"],
-        results["epochs_run"],
-        results["best_epoch"],
-        format_duration(results["wall_time_s"]),
-        out_dir,
-    )
-    return results, {"trainer": trainer, "module": module, "datamodule": datamodule}
+    outcomes: list[dict[str, Any] | Exception] = []
+    for k, (m, record) in enumerate(zip(members, records, strict=True)):
+        if record.failure is not None:
+            outcomes.append(NonFiniteLossError(record.failure))
+            continue
+        test = dict(module.test_metrics[k])
+        test["per_env"] = {env_names[i]: metrics for i, metrics in test.get("per_env", {}).items()}
+        scalars = {f"test/{key}": v for key, v in test.items() if isinstance(v, float) and math.isfinite(v)}
+        for logger in loggers[k]:
+            logger.log_metrics(scalars, step=trainer.current_epoch)
+            logger.finalize("success")
+        results = {
+            "status": "ok",
+            "format_version": RESULTS_FORMAT_VERSION,
+            "config_hash": m.config_hash,
+            "scenario": m.cfg.scenario.name,
+            "regime": m.cfg.regime.regime,  # conf/regime/<name>.yaml, merged onto every env of the scenario
+            "train_envs": list(m.cfg.scenario.train),
+            "test_envs": list(m.cfg.scenario.test),
+            "model": m.cfg.model.name,
+            "penalty": {
+                "used": specs[k].use_penalty,
+                "kind": m.cfg.model.loss.penalty,
+                "second_order": m.cfg.model.loss.second_order,
+            },
+            "lambda_schedule": {"name": m.cfg.lambda_schedule.name, **schedule_params(m.cfg)},
+            "seed": m.cfg.seed,
+            "split_seed": m.cfg.data.split_seed,
+            "batch_size": m.cfg.data.batch_size,
+            "torch_threads": torch.get_num_threads(),
+            "dataset_hashes": datamodule.hashes,
+            "n_samples": {part: int(t["x"].shape[0]) for part, t in datamodule.parts.items()},
+            "epochs_run": record.epochs_run,
+            "best_epoch": record.checkpoint_epoch if record.best_path else None,  # 0-based epoch tested
+            "best_val_mse": record.checkpoint_score if record.best_path else None,
+            "stopped_early": record.stopped_epoch is not None,
+            "resumed_from": m.resume,
+            # kind compiled/eager, fallback_reason, compile_s; and the group it trained in
+            "training_step": {
+                "kind": module.step.kind,
+                "fallback_reason": module.step.fallback_reason,
+                "compile_s": module.step.compile_seconds,
+            },
+            "group": {
+                "members": len(members),
+                "member_dirs": [str(other.out_dir) for other in members],
+                "member_samples_per_s": throughput.samples_per_second * len(members),
+            },
+            "wall_time_s": time.perf_counter() - t_start,
+            "train_time_s": throughput.seconds,
+            "throughput_samples_per_s": throughput.samples_per_second,
+            "throughput_per_epoch": throughput.epoch_rates,
+            "checkpoint": record.best_path or "",
+            "test": test,
+        }
+        results = _json_safe(results)
+        write_json_atomic(m.out_dir / RESULTS_FILE, results)
+        log.info(
+            "%s/%s seed %s: test mse %.4g, nmse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
+            results["scenario"],
+            results["model"],
+            results["seed"],
+            test["mse"],
+            test["nmse"],
+            test["violation_rate"],
+            results["epochs_run"],
+            results["best_epoch"],
+            format_duration(results["wall_time_s"]),
+            m.out_dir,
+        )
+        outcomes.append(results)
+    return outcomes, {"trainer": trainer, "module": module, "datamodule": datamodule}
 
 
 def _json_safe(obj: Any) -> Any:

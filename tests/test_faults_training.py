@@ -171,5 +171,5 @@ def test_train_log_holds_the_run_summary_data_epochs_and_result(tmp_path, data_d
     epoch_lines = [line for line in log.splitlines() if "] - epoch " in line]
     assert len(epoch_lines) == results["epochs_run"] == 3
     assert "epoch 1/3" in epoch_lines[0] and "val mse" in epoch_lines[0] and "remaining: at most" in epoch_lines[0]
-    assert "Restoring states from the checkpoint" in log  # Lightning's own lines reach train.log too
+    assert "`Trainer.fit` stopped: `max_epochs=3` reached" in log  # Lightning's own lines reach train.log too
     assert f"test mse {results['test']['mse']:.4g}" in log

@@ -6,7 +6,7 @@ import hydra
 import pytest
 from hydra import compose, initialize
 
-from pgnn.callbacks.lambda_schedule import Cold, Constant, LambdaScheduleCallback, Warm
+from pgnn.callbacks.lambda_schedule import Cold, Constant, LambdaSchedules, Warm
 from pgnn.errors import ConfigError
 from pgnn.train import schedule_params
 
@@ -63,10 +63,11 @@ def test_configs_instantiate(name, at_0, at_30):
     assert sched(30) == pytest.approx(at_30)
 
 
-def test_callback_sets_lambda_from_epoch():
-    module = SimpleNamespace(lambda_imp=123.0)
-    cb = LambdaScheduleCallback(Cold(value=50.0, off_epochs=10, ramp_epochs=10))
+def test_callback_sets_each_members_lambda_from_its_schedule_and_epoch():
+    set_to = []
+    module = SimpleNamespace(set_lambdas=set_to.append)
+    cb = LambdaSchedules([Cold(value=50.0, off_epochs=10, ramp_epochs=10), None, Warm(start=500, floor=50, gamma=0.9)])
     cb.on_train_epoch_start(SimpleNamespace(current_epoch=4), module)
-    assert module.lambda_imp == 0.0
     cb.on_train_epoch_start(SimpleNamespace(current_epoch=14), module)
-    assert module.lambda_imp == pytest.approx(25.0)
+    # cold: off until epoch 10, then (e - 10 + 1)/10 of 50; an FFNN member (None) 0; warm: max(50, 500 * 0.9^e)
+    assert set_to == [[0.0, 0.0, pytest.approx(328.05)], [pytest.approx(25.0), 0.0, pytest.approx(114.39, abs=0.01)]]

@@ -106,17 +106,17 @@ def test_statistics_come_from_train_trajectories_only(monkeypatch):
 def test_tensor_batches_slice_and_shuffle_per_epoch():
     t = {"a": torch.arange(10), "b": torch.arange(10) * 2}
     epoch = {"e": 0}
-    batches = TensorBatches(t, batch_size=4, shuffle=True, seed=3, epoch_fn=lambda: epoch["e"])
+    batches = TensorBatches(t, batch_size=4, member_seeds=[3], epoch_fn=lambda: epoch["e"])
     assert len(batches) == 3
     first = list(batches)
-    assert [len(b["a"]) for b in first] == [4, 4, 2]
-    flat = torch.cat([b["a"] for b in first])
+    assert [b["a"].shape for b in first] == [(1, 4), (1, 4), (1, 2)]  # (members, rows)
+    flat = torch.cat([b["a"][0] for b in first])
     assert sorted(flat.tolist()) == list(range(10))
     assert all((b["b"] == 2 * b["a"]).all() for b in first)  # rows stay aligned across tensors
-    assert torch.equal(flat, torch.cat([b["a"] for b in batches]))  # same epoch -> same order
+    assert torch.equal(flat, torch.cat([b["a"][0] for b in batches]))  # same epoch -> same order
     epoch["e"] = 1
-    assert not torch.equal(flat, torch.cat([b["a"] for b in batches]))
-    ordered = TensorBatches(t, batch_size=4, shuffle=False)
+    assert not torch.equal(flat, torch.cat([b["a"][0] for b in batches]))
+    ordered = TensorBatches(t, batch_size=4)
     assert torch.equal(torch.cat([b["a"] for b in ordered]), torch.arange(10))
 
 

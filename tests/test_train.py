@@ -98,7 +98,7 @@ def test_checkpoint_is_usable_alone_in_physical_units(pgnn_run):
     fields = {k: torch.from_numpy(a[k][mask.numpy()]).float() for k in ("q", "qd", "tau", "u", "phi")}
     qdd = model.predict(**fields)
     assert qdd.shape == (100, 7)
-    torch.testing.assert_close(qdd, objects["module"].test_outputs["qdd_pred"], rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(qdd, objects["module"].test_outputs[0]["qdd_pred"], rtol=1e-4, atol=1e-3)
 
 
 def test_ffnn_never_computes_the_penalty(tmp_path, data_dir, monkeypatch):
@@ -114,9 +114,9 @@ def test_ffnn_never_computes_the_penalty(tmp_path, data_dir, monkeypatch):
 
 def test_pgnn_does_compute_the_penalty(tmp_path, data_dir, monkeypatch):
     calls = []
-    real = losses.impenetrability
-    monkeypatch.setattr(losses, "impenetrability", lambda **kw: calls.append(1) or real(**kw))
-    run(tmp_path, data_dir, "trainer.max_epochs=1")
+    real = losses.contact_penalty
+    monkeypatch.setattr(losses, "contact_penalty", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    run(tmp_path, data_dir, "trainer.max_epochs=1", "trainer.compile=false")  # uncompiled: every call is Python's
     assert len(calls) == 44  # one per training batch: ceil(700 / 16)
 
 
@@ -128,7 +128,7 @@ def test_resume_from_last_checkpoint_matches_uninterrupted_run(tmp_path, data_di
         tmp_path / "resumed", data_dir, "trainer.max_epochs=3", "lambda_schedule=warm", f"resume={last}"
     )
     assert resumed["resumed_from"] == str(last) and resumed["epochs_run"] == 3
-    assert objects["module"].lambda_imp == pytest.approx(500 * 0.9**2)  # the schedule continued at epoch 2
+    assert objects["module"].lambdas() == [pytest.approx(500 * 0.9**2)]  # the schedule continued at epoch 2
     assert resumed["test"] == straight["test"]
 
 

@@ -34,35 +34,37 @@ def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarr
 
 
 class TestTrajectoryFigure(L.Callback):
-    """After testing, draws the first test trajectory to TensorBoard (``test/qdd``) and to a PNG.
+    """After testing, draws each member's first test trajectory to its TensorBoard (``test/qdd``) and a PNG.
 
     Args:
-        filename: PNG written into ``output_dir`` (None: TensorBoard only).
-        output_dir: Directory for the PNG.
+        filename: PNG written into each member's directory (None: TensorBoard only).
+        output_dirs: Each member's directory.
+        loggers: Each member's loggers.
     """
 
-    def __init__(self, *, filename: str | None = "test_trajectory.png", output_dir: str | None = None) -> None:
+    def __init__(self, *, filename: str | None = "test_trajectory.png", output_dirs=(), loggers=()) -> None:
         self.filename = filename
-        self.output_dir = output_dir
+        self.output_dirs = list(output_dirs)
+        self.loggers = list(loggers)
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        out = getattr(pl_module, "test_outputs", None)
-        if not out:
-            return
-        traj = out["traj"].cpu().numpy()
-        mask = traj == traj[0]
-        fig = trajectory_figure(
-            t=out["t"].cpu().numpy()[mask],
-            qdd_true=out["qdd_true"].cpu().numpy()[mask],
-            qdd_pred=out["qdd_pred"].cpu().numpy()[mask],
-            phi=out["phi"].cpu().numpy()[mask],
-            title=f"test trajectory {int(traj[0]) % 1_000_000} (env {int(traj[0]) // 1_000_000}), rad/s²",
-        )
-        for logger in trainer.loggers:
-            if hasattr(logger.experiment, "add_figure"):
-                logger.experiment.add_figure("test/qdd", fig, global_step=trainer.global_step, close=False)
-        if self.filename and self.output_dir:
-            fig.savefig(pathlib.Path(self.output_dir) / self.filename, dpi=100)
         import matplotlib.pyplot as plt
 
-        plt.close(fig)
+        for k, out in enumerate(getattr(pl_module, "test_outputs", [])):
+            if not out:
+                continue
+            traj = out["traj"].cpu().numpy()
+            mask = traj == traj[0]
+            fig = trajectory_figure(
+                t=out["t"].cpu().numpy()[mask],
+                qdd_true=out["qdd_true"].cpu().numpy()[mask],
+                qdd_pred=out["qdd_pred"].cpu().numpy()[mask],
+                phi=out["phi"].cpu().numpy()[mask],
+                title=f"test trajectory {int(traj[0]) % 1_000_000} (env {int(traj[0]) // 1_000_000}), rad/s²",
+            )
+            for logger in self.loggers[k] if k < len(self.loggers) else []:
+                if hasattr(logger.experiment, "add_figure"):
+                    logger.experiment.add_figure("test/qdd", fig, global_step=trainer.current_epoch, close=False)
+            if self.filename and k < len(self.output_dirs):
+                fig.savefig(pathlib.Path(self.output_dirs[k]) / self.filename, dpi=100)
+            plt.close(fig)

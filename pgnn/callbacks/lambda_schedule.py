@@ -68,15 +68,19 @@ class Cold:
         return self.value * min(1.0, (epoch - self.off_epochs + 1) / self.ramp_epochs)
 
 
-class LambdaScheduleCallback(L.Callback):
-    """Sets ``pl_module.lambda_imp`` from ``schedule(epoch)`` at the start of every training epoch.
+class LambdaSchedules(L.Callback):
+    """Sets each member's λ from its own ``schedule(epoch)`` at the start of every training epoch.
 
-    Stateless: λ depends only on the epoch, so a resumed run continues the same schedule.
-    The module logs it as ``train/lambda`` with its epoch aggregates.
+    Stateless: λ depends only on the epoch, so a resumed run continues the same schedule. A
+    member without the penalty (FFNN) has no schedule (None) and λ = 0, which its loss ignores.
+    Each member logs its λ as ``train/lambda`` with its epoch aggregates.
     """
 
-    def __init__(self, schedule) -> None:
-        self.schedule = schedule
+    def __init__(self, schedules) -> None:
+        self.schedules = list(schedules)
+
+    def values(self, epoch: int) -> list[float]:
+        return [float(s(epoch)) if s is not None else 0.0 for s in self.schedules]
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        pl_module.lambda_imp = float(self.schedule(trainer.current_epoch))
+        pl_module.set_lambdas(self.values(trainer.current_epoch))

@@ -2,8 +2,8 @@
 
 Lightning's progress bar counts the batches of one epoch; it cannot say how many epochs
 early stopping will run. This callback logs (Python ``logging``, so Hydra's ``train.log``
-holds it too) after each epoch's bookkeeping is done, i.e. after early stopping and
-checkpointing have seen the epoch: the epoch number and cap, train and validation
+holds it too) after each epoch's bookkeeping is done, i.e. after each member's early stopping
+and checkpointing have seen the epoch: the epoch number and cap, train and validation
 metrics, the best validation MSE so far and its epoch, the time per epoch, and two
 estimates of the remaining time: the soonest early stopping can end the run (if the
 validation MSE does not improve again) and the cap.
@@ -72,63 +72,84 @@ def remaining_epochs(
 
 
 class ProgressLog(L.Callback):
-    """Logs each finished epoch (metrics, best so far, time per epoch, remaining time) and the end of fitting."""
+    """Logs each finished epoch (metrics, best so far, time per epoch, remaining time) and the end of fitting.
 
-    def __init__(self) -> None:
+    Comes after ``members`` in the trainer's callbacks: it reports what that callback decided about
+    the epoch. A group of several members gets one line per epoch for all of them (how many are
+    still training, the spread of their validation MSE) and a line for each member that stops.
+
+    Args:
+        members: The group's ``pgnn.callbacks.members.Members``.
+    """
+
+    def __init__(self, *, members) -> None:
+        self.members = members
         self._fit_start: float | None = None
         self._epoch_start: float | None = None
         self._durations: list[float] = []
-        self._pending_epoch: int | None = None
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
-        stopper = trainer.early_stopping_callback
+        stopper = self.members.stopping
         stopping = (
             f"early stopping on {stopper.monitor} with patience {stopper.patience}" if stopper else "no early stopping"
         )
         parts = getattr(trainer.datamodule, "parts", {})
         samples = f"{parts['train']['x'].shape[0]} training samples" if "train" in parts else "the training samples"
-        log.info("training: up to %d epochs (%s), each over %s", trainer.max_epochs, stopping, samples)
+        group = f", {len(self.members.records)} members trained together" if len(self.members.records) > 1 else ""
+        log.info("training: up to %d epochs (%s), each over %s%s", trainer.max_epochs, stopping, samples, group)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        # The previous epoch's early stopping and checkpoint hooks have run by now: report it.
-        self._report(trainer)
         self._epoch_start = time.perf_counter()
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._epoch_start is not None:
             self._durations.append(time.perf_counter() - self._epoch_start)
-        self._pending_epoch = trainer.current_epoch
+        self._report(trainer)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._report(trainer, final=True)
         total = time.perf_counter() - self._fit_start if self._fit_start is not None else float("nan")
-        stopper = trainer.early_stopping_callback
-        why = "early stopping" if stopper is not None and stopper.stopped_epoch else "the epoch cap or an interruption"
+        records = self.members.records
+        stopped = sum(r.stopped_epoch is not None for r in records)
+        failed = sum(r.failure is not None for r in records)
+        if len(records) == 1:
+            why = "early stopping" if stopped else "it failed" if failed else "the epoch cap or an interruption"
+        else:
+            why = f"{stopped} of {len(records)} members stopped early, {failed} failed"
         log.info("training ended after %d epochs in %s (%s)", trainer.current_epoch, format_duration(total), why)
 
-    def _report(self, trainer: L.Trainer, *, final: bool = False) -> None:
-        epoch = self._pending_epoch
-        if epoch is None:
-            return
-        self._pending_epoch = None
-        metrics = trainer.callback_metrics
-        parts = [f"epoch {epoch + 1}/{trainer.max_epochs}"]
-        parts += [f"{label} {float(metrics[key]):.4g}" for key, label in _SHOWN if key in metrics]
-        checkpoint = trainer.checkpoint_callback
-        if checkpoint is not None and checkpoint.best_model_score is not None:
-            parts.append(f"best val {float(checkpoint.best_model_score):.4g}")
+    def _report(self, trainer: L.Trainer) -> None:
+        epoch = trainer.current_epoch
+        records = self.members.records
+        training = [k for k, r in enumerate(records) if not r.finished]
         recent = self._durations[-_RECENT_EPOCHS:]
         per_epoch = sum(recent) / len(recent) if recent else float("nan")
+        parts = [f"epoch {epoch + 1}/{trainer.max_epochs}"]
+        if len(records) == 1:
+            metrics = self.members.last_metrics[0]
+            parts += [f"{label} {float(metrics[key]):.4g}" for key, label in _SHOWN if key in metrics]
+            best = records[0].checkpoint_score if records[0].checkpoint_score is not None else records[0].best_score
+            if best is not None:
+                parts.append(f"best val {best:.4g}")
+        else:
+            parts.append(f"{len(training)} of {len(records)} members training")
+            values = sorted(self.members.last_metrics[k]["val/mse"] for k in training if self.members.last_metrics[k])
+            if values:
+                parts.append(f"val mse {values[0]:.4g} … {values[len(values) // 2]:.4g} … {values[-1]:.4g}")
         parts.append(f"{format_duration(per_epoch) if per_epoch >= 1 else f'{per_epoch:.2f} s'}/epoch")
-        if not final:
-            stopper = trainer.early_stopping_callback
-            soonest, latest = remaining_epochs(
-                epochs_done=epoch + 1,
-                max_epochs=trainer.max_epochs,
-                patience=stopper.patience if stopper is not None else None,
-                epochs_since_best=stopper.wait_count if stopper is not None else None,
-            )
+        if training:
+            stopper = self.members.stopping
+            estimates = [
+                remaining_epochs(
+                    epochs_done=epoch + 1,
+                    max_epochs=trainer.max_epochs,
+                    patience=stopper.patience if stopper is not None else None,
+                    epochs_since_best=records[k].wait if stopper is not None else None,
+                )
+                for k in training
+            ]
+            latest = estimates[0][1]
+            soonest = None if any(s is None for s, _ in estimates) else max(s for s, _ in estimates)
             if soonest is not None and soonest < latest:
                 parts.append(
                     f"remaining: {format_duration(soonest * per_epoch)} if val stops improving "

@@ -9,7 +9,10 @@ import torch
 
 
 class Throughput(L.Callback):
-    """Times training batches from epoch start to the first validation (or epoch end) and counts samples."""
+    """Times training batches from epoch start to the first validation (or epoch end) and counts samples.
+
+    Samples are counted per member: a group of K members trains K times as many member-samples.
+    """
 
     def __init__(self) -> None:
         self.seconds = 0.0
@@ -23,8 +26,9 @@ class Throughput(L.Callback):
         self._epoch_samples = 0
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
-        self.samples += int(batch["x"].shape[0])
-        self._epoch_samples += int(batch["x"].shape[0])
+        rows = int(batch["x"].shape[-2])  # samples each member of the group stepped through
+        self.samples += rows
+        self._epoch_samples += rows
 
     def _stop(self, pl_module: L.LightningModule) -> None:
         if self._t0 is not None:

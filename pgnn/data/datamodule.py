@@ -36,15 +36,17 @@ EVAL_FIELDS = ("traj", "t", "env")  # carried in validation/test batches for per
 class TensorBatches:
     """Iterable of dict batches sliced from in-memory tensors that share their first dimension.
 
-    With ``shuffle`` the rows are permuted once per epoch by a generator seeded from
-    ``(seed, epoch)``, so the order is reproducible and survives resuming. The epoch is read
-    from ``epoch_fn`` when iteration starts (the data module passes the trainer's epoch).
+    Without ``member_seeds`` the rows come in order, ``(rows, ...)`` per batch (validation, test).
+    With ``member_seeds`` each member of a group gets its own shuffled copy each epoch, permuted by
+    a generator seeded from ``(seed, epoch)``, and a batch holds every member's next rows,
+    ``(K, rows, ...)``: member ``k``'s sequence is the one a run alone with seed ``member_seeds[k]``
+    sees. The order is reproducible and survives resuming; the epoch is read from ``epoch_fn``
+    when iteration starts (the data module passes the trainer's epoch).
 
     Args:
         tensors: Name -> (N, ...) tensor.
-        batch_size: Rows per batch; the last batch may be smaller.
-        shuffle: Permute rows each epoch.
-        seed: Base seed of the permutation.
+        batch_size: Rows per batch (per member); the last batch may be smaller.
+        member_seeds: Each member's shuffling seed (None: no shuffling, no member dimension).
         epoch_fn: Returns the current epoch (default: always 0).
     """
 
@@ -53,8 +55,7 @@ class TensorBatches:
         tensors: Mapping[str, Tensor],
         *,
         batch_size: int,
-        shuffle: bool,
-        seed: int = 0,
+        member_seeds: Sequence[int] | None = None,
         epoch_fn: Callable[[], int] | None = None,
     ) -> None:
         sizes = {v.shape[0] for v in tensors.values()}
@@ -63,23 +64,33 @@ class TensorBatches:
         self.tensors = dict(tensors)
         self.n = sizes.pop()
         self.batch_size = int(batch_size)
-        self.shuffle = shuffle
-        self.seed = int(seed)
+        self.member_seeds = None if member_seeds is None else [int(s) for s in member_seeds]
         self.epoch_fn = epoch_fn or (lambda: 0)
 
     def __len__(self) -> int:
         return math.ceil(self.n / self.batch_size)
 
+    def permutations(self, epoch: int) -> Tensor:
+        """(K, N) each member's row order in ``epoch``."""
+        assert self.member_seeds is not None
+        return torch.stack(
+            [
+                torch.randperm(self.n, generator=torch.Generator().manual_seed(seed * 1_000_003 + int(epoch)))
+                for seed in self.member_seeds
+            ]
+        )
+
     def __iter__(self) -> Iterator[dict[str, Tensor]]:
         data = self.tensors
-        if self.shuffle:
-            g = torch.Generator().manual_seed(self.seed * 1_000_003 + int(self.epoch_fn()))
-            perm = torch.randperm(self.n, generator=g)
-            device = next(iter(data.values())).device
-            perm = perm.to(device)
-            data = {k: v.index_select(0, perm) for k, v in data.items()}
+        if self.member_seeds is None:
+            for start in range(0, self.n, self.batch_size):
+                yield {k: v[start : start + self.batch_size] for k, v in data.items()}
+            return
+        device = next(iter(data.values())).device
+        perms = self.permutations(int(self.epoch_fn())).to(device)
         for start in range(0, self.n, self.batch_size):
-            yield {k: v[start : start + self.batch_size] for k, v in data.items()}
+            rows = perms[:, start : start + self.batch_size]  # (K, rows)
+            yield {k: v[rows] for k, v in data.items()}
 
 
 class ContactDataModule(L.LightningDataModule):
@@ -96,7 +107,8 @@ class ContactDataModule(L.LightningDataModule):
         split_seed: Data seed for the trajectory split; independent of the training seed.
         test_fraction: Share of each environment's trajectories held out for testing.
         val_fraction: Share of the remaining trajectories used for validation.
-        shuffle_seed: Seed of the per-epoch shuffling (the training seed).
+        shuffle_seeds: Per-epoch shuffling seed of each member of the group trained (the training
+            seeds; one for a single run). Settable before each fit.
         steps_per_block: Training minibatches handed to the module at once (it steps through
             them one by one); amortises the per-step framework cost, changes no result.
     """
@@ -114,7 +126,7 @@ class ContactDataModule(L.LightningDataModule):
         split_seed: int = 0,
         test_fraction: float = 0.1,
         val_fraction: float = 0.2,
-        shuffle_seed: int = 0,
+        shuffle_seeds: Sequence[int] = (0,),
         steps_per_block: int = 1,
     ) -> None:
         super().__init__()
@@ -143,7 +155,7 @@ class ContactDataModule(L.LightningDataModule):
         self.workers = int(workers)
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size)
-        self.shuffle_seed = int(shuffle_seed)
+        self.shuffle_seeds = [int(seed) for seed in shuffle_seeds]
         self.steps_per_block = int(steps_per_block)
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
@@ -225,9 +237,11 @@ class ContactDataModule(L.LightningDataModule):
         tensors = {k: v.to(device) for k, v in self.parts[part].items()}
         trainer = getattr(self, "trainer", None)
         epoch_fn = (lambda: trainer.current_epoch) if trainer is not None else None
-        return TensorBatches(tensors, batch_size=batch_size, shuffle=shuffle, seed=self.shuffle_seed, epoch_fn=epoch_fn)
+        seeds = self.shuffle_seeds if shuffle else None
+        return TensorBatches(tensors, batch_size=batch_size, member_seeds=seeds, epoch_fn=epoch_fn)
 
     def train_dataloader(self) -> TensorBatches:
+        """Blocks of ``steps_per_block`` minibatches per member, ``(K, rows, ...)``."""
         return self._batches("train", batch_size=self.batch_size * self.steps_per_block, shuffle=True)
 
     def val_dataloader(self) -> TensorBatches:

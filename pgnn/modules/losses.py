@@ -1,6 +1,8 @@
 """Pure loss and constraint functions (no state, no config).
 
-Shapes: ``B`` samples, ``n`` joints (7), contact Jacobian rows ``k = 3``.
+Shapes: ``B`` samples, ``n`` joints (7), contact Jacobian rows ``k = 3``. Every function also takes
+leading dimensions before ``B`` (the members of a stacked group, ``(K, B, ...)``) and reduces over
+``B`` (and ``n``) only, returning one value per leading index.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ PENALTIES = ("hinge", "squared_hinge")
 
 
 def mse(pred: Tensor, target: Tensor) -> Tensor:
-    """Mean squared error over all samples and joints (paper Eq. 9), in the units given."""
-    return torch.mean((pred - target) ** 2)
+    """Mean squared error over samples and joints (paper Eq. 9), in the units given: ``(..., B, n) -> (...)``."""
+    return torch.mean((pred - target) ** 2, dim=(-2, -1))
 
 
 def contact_acceleration(*, qdd: Tensor, u: Tensor, jc: Tensor, jdot_qd: Tensor | None = None) -> Tensor:
@@ -26,11 +28,11 @@ def contact_acceleration(*, qdd: Tensor, u: Tensor, jc: Tensor, jdot_qd: Tensor 
         jdot_qd: (B, 3) ``J̇_c q̇`` in m/s^2; added when given (exact second-order form, paper Eq. 7).
 
     Returns:
-        s: (B,) in m/s^2; ``s < 0`` means the prediction accelerates into the surface.
+        s: (..., B) in m/s^2; ``s < 0`` means the prediction accelerates into the surface.
     """
-    if qdd.ndim != 2 or jc.shape != (*qdd.shape[:1], u.shape[-1], qdd.shape[-1]):
+    if qdd.ndim < 2 or jc.shape != (*qdd.shape[:-1], u.shape[-1], qdd.shape[-1]):
         raise ValueError(f"shapes do not match: qdd {tuple(qdd.shape)}, u {tuple(u.shape)}, jc {tuple(jc.shape)}")
-    a = torch.bmm(jc, qdd.unsqueeze(-1)).squeeze(-1)  # (B, 3) Cartesian acceleration of the contact point
+    a = torch.matmul(jc, qdd.unsqueeze(-1)).squeeze(-1)  # (..., B, 3) Cartesian acceleration of the contact point
     if jdot_qd is not None:
         a = a + jdot_qd
     return (u * a).sum(-1)
@@ -45,7 +47,7 @@ def contact_penalty(s: Tensor, *, phi: Tensor, penalty: str = "hinge") -> Tensor
         penalty: ``"hinge"`` (paper) or ``"squared_hinge"``.
 
     Returns:
-        Scalar; exactly 0 (with a zero gradient) when no sample of the batch is in contact.
+        (...) (a scalar for one batch); exactly 0 (with a zero gradient) when no sample of the batch is in contact.
     """
     if penalty not in PENALTIES:
         raise ValueError(f"penalty = {penalty!r} is not one of {PENALTIES}")
@@ -54,8 +56,8 @@ def contact_penalty(s: Tensor, *, phi: Tensor, penalty: str = "hinge") -> Tensor
     if penalty == "squared_hinge":
         violation = violation * violation
     # where(), not a product, so a non-finite s on a free sample cannot leak into the loss
-    total = torch.where(contact, violation, torch.zeros_like(violation)).sum()
-    return total / contact.sum().clamp(min=1)
+    total = torch.where(contact, violation, torch.zeros_like(violation)).sum(-1)
+    return total / contact.sum(-1).clamp(min=1)
 
 
 def impenetrability(
@@ -80,7 +82,7 @@ def impenetrability(
         penalty: ``"hinge"`` or ``"squared_hinge"``.
 
     Returns:
-        Scalar penalty, 0 when the batch has no contact sample.
+        (...) penalty (a scalar for one batch), 0 when the batch has no contact sample.
     """
     if second_order and jdot_qd is None:
         raise ValueError("second_order=True needs jdot_qd")
@@ -92,13 +94,14 @@ def violation_sums(s: Tensor, *, phi: Tensor) -> Tensor:
     """Sums for violation metrics, kept on device so they can be accumulated without a host sync.
 
     Returns:
-        (3,) tensor: number of in-contact samples, number with ``s < 0``, and the sum of ``relu(-s)``.
+        (..., 3) tensor: number of in-contact samples, number with ``s < 0``, and the sum of ``relu(-s)``.
     """
     contact = phi > 0.5
     return torch.stack(
         [
-            contact.sum().to(s.dtype),
-            (contact & (s < 0)).sum().to(s.dtype),
-            torch.where(contact, torch.relu(-s), torch.zeros_like(s)).sum(),
-        ]
+            contact.sum(-1).to(s.dtype),
+            (contact & (s < 0)).sum(-1).to(s.dtype),
+            torch.where(contact, torch.relu(-s), torch.zeros_like(s)).sum(-1),
+        ],
+        dim=-1,
     )

@@ -1,0 +1,206 @@
+"""One optimiser step of K stacked members: forward, loss, gradient and Adam, as one function.
+
+``member_step`` is the training step of every run: a single run is a group of one member.
+It is written as tensor arithmetic (``torch.func.grad_and_value`` of the summed member losses,
+Adam as elementwise updates), so ``torch.compile`` turns it into one graph; where compiling is not
+possible the same function runs uncompiled (``MemberStep`` says why, once). Members never mix:
+the gradient of the summed losses with respect to member k's weights is member k's own gradient,
+and Adam is elementwise, so one Adam over stacked tensors is K independent Adams.
+
+Adam is ``torch.optim.Adam``'s default update (no weight decay, AMSGrad or maximize):
+``t += 1``, ``m = lerp(m, g, 1 - β1)``, ``v = β2 v + (1 - β2) g²``,
+``p -= lr / (1 - β1^t) · m / (sqrt(v) / sqrt(1 - β2^t) + ε)``, the bias corrections in float64 as
+the eager optimiser computes them in Python. A member whose ``active`` flag is off (stopped early,
+or failed) is left exactly as it is: parameters, moments and step count.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+from torch.func import functional_call, grad_and_value
+
+from pgnn.modules import losses
+from pgnn.modules.stacked import StackedMLP
+
+# Graphs kept per process: one per group shape (members, widths, batch size, which penalty
+# variants occur). Dynamo's default of 8 would end a long single-process sweep (or the test
+# session) in a FailOnRecompileLimitHit fallback.
+_GRAPHS_PER_PROCESS = 64
+TERMS = ("mse", "l_imp", "loss")
+
+
+class CompileFallbackWarning(UserWarning):
+    """The compiled member step was asked for but the uncompiled one is used (the message says why)."""
+
+
+@dataclass(frozen=True)
+class Variants:
+    """Which loss variants occur among a group's members (static: each combination is its own graph)."""
+
+    penalty: bool  # some member uses L_IMP
+    squared_hinge: bool  # some member uses the squared hinge
+    second_order: bool  # some member includes uᵀ J̇_c q̇
+
+
+def loss_terms(
+    pred: Tensor,
+    batch: dict[str, Tensor],
+    members: dict[str, Tensor],
+    y_mean: Tensor,
+    y_std: Tensor,
+    variants: Variants,
+) -> dict[str, Tensor]:
+    """Each member's ``mse``, ``l_imp`` and ``loss = mse + λ · l_imp`` (paper Eq. 11): ``(K,)`` each.
+
+    Args:
+        pred: (K, B, n) standardised predictions.
+        batch: (K, B, ...) minibatch per member: ``y`` standardised, ``u``, ``jc``, ``phi``, ``jdot_qd`` physical.
+        members: (K,) per-member settings: ``lambda_imp`` (float), ``use_penalty``, ``squared_hinge``,
+            ``second_order`` (bool).
+        y_mean, y_std: (n,) the targets' standardisation; L_IMP is computed on de-standardised q̈.
+        variants: Which variants any member uses (the others are not computed).
+    """
+    mse = losses.mse(pred, batch["y"])
+    if not variants.penalty:
+        zero = torch.zeros_like(mse)
+        return {"mse": mse, "l_imp": zero, "loss": mse}
+    qdd = pred * y_std + y_mean
+    s = losses.contact_acceleration(qdd=qdd, u=batch["u"], jc=batch["jc"])
+    if variants.second_order:
+        s2 = losses.contact_acceleration(qdd=qdd, u=batch["u"], jc=batch["jc"], jdot_qd=batch["jdot_qd"])
+        s = torch.where(members["second_order"].unsqueeze(-1), s2, s)
+    # An FFNN member's s is replaced by 0 before the penalty: whatever the penalty of its own prediction
+    # would evaluate to (even NaN) reaches neither its loss nor, through the gradient, its weights.
+    s = torch.where(members["use_penalty"].unsqueeze(-1), s, torch.zeros_like(s))
+    l_imp = losses.contact_penalty(s, phi=batch["phi"], penalty="hinge")
+    if variants.squared_hinge:
+        squared = losses.contact_penalty(s, phi=batch["phi"], penalty="squared_hinge")
+        l_imp = torch.where(members["squared_hinge"], squared, l_imp)
+    # where, not λ·0: an FFNN member's loss is its MSE alone
+    penalised = torch.where(members["use_penalty"], members["lambda_imp"] * l_imp, torch.zeros_like(l_imp))
+    return {"mse": mse, "l_imp": l_imp, "loss": mse + penalised}
+
+
+def member_step(
+    net: StackedMLP,
+    names: list[str],
+    params: list[Tensor],
+    exp_avgs: list[Tensor],
+    exp_avg_sqs: list[Tensor],
+    steps: Tensor,
+    hyper: Tensor,
+    batch: dict[str, Tensor],
+    members: dict[str, Tensor],
+    y_mean: Tensor,
+    y_std: Tensor,
+    variants: Variants,
+) -> dict[str, Tensor]:
+    """One Adam step of every active member on its own minibatch, in place; returns ``loss_terms`` before it.
+
+    Args:
+        net: The stacked network (its parameters are ``params``, in ``names`` order).
+        params, exp_avgs, exp_avg_sqs: Stacked parameters and Adam moments, updated in place.
+        steps: (K,) Adam step count per member (float32, as ``torch.optim.Adam``'s ``step``), in place.
+        hyper: (4,) float64: lr, β1, β2, ε.
+        batch: (K, B, ...) minibatches, one per member.
+        members: (K,) settings (see ``loss_terms``) plus ``active`` (bool).
+        y_mean, y_std, variants: See ``loss_terms``.
+    """
+
+    def total(ps: list[Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
+        pred = functional_call(net, dict(zip(names, ps, strict=True)), (batch["x"],))
+        terms = loss_terms(pred, batch, members, y_mean, y_std, variants)
+        return terms["loss"].sum(), terms  # members' gradients stay independent under the sum
+
+    grads, (_, terms) = grad_and_value(total, has_aux=True)(params)
+    lr, beta1, beta2, eps = hyper.unbind()
+    active = members["active"]
+    t = steps + active.to(steps.dtype)
+    n = t.to(torch.float64)
+    for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs, strict=True):
+        shape = (-1,) + (1,) * (p.ndim - 1)
+        on = active.view(shape)
+        step_size = (lr / (1 - beta1**n)).to(p.dtype).view(shape)
+        bias_correction2_sqrt = (1 - beta2**n).sqrt().to(p.dtype).view(shape)
+        m_new = m.lerp(g, (1 - beta1).to(p.dtype))
+        v_new = v * beta2.to(p.dtype) + (1 - beta2).to(p.dtype) * g * g
+        p_new = p - step_size * m_new / (v_new.sqrt() / bias_correction2_sqrt + eps.to(p.dtype))
+        m.copy_(torch.where(on, m_new, m))
+        v.copy_(torch.where(on, v_new, v))
+        p.copy_(torch.where(on, p_new, p))
+    steps.copy_(t)
+    return terms
+
+
+def _root_cause(err: BaseException) -> BaseException:
+    inner = getattr(err, "inner_exception", None) or err.__cause__
+    return _root_cause(inner) if inner is not None and inner is not err else err
+
+
+def describe_failure(err: BaseException) -> str:
+    """A one-line reason for a failed compilation, naming the underlying error."""
+    root = _root_cause(err)
+    text = str(root).strip().splitlines()
+    return f"{type(root).__name__}: {text[0] if text else ''}".strip().rstrip(":")
+
+
+class MemberStep:
+    """``member_step`` compiled (``torch.compile``, ``fullgraph``, ``dynamic=False``) or, where that
+    fails or is switched off, run as it is.
+
+    A minibatch of another size (an epoch's short last one) runs uncompiled: a graph for its shape
+    would cost a compilation for one step an epoch. Both compute the same arithmetic.
+
+    Args:
+        compile: Try to compile; False runs the plain function.
+    """
+
+    def __init__(self, *, compile: bool) -> None:
+        self.kind = "eager"
+        self.fallback_reason: str | None = None
+        self.compile_seconds: float | None = None  # wall time of the first compiled call
+        self._compiled: Callable | None = None
+        self._compiled_rows: int | None = None
+        if compile:
+            try:
+                self._compiled = torch.compile(member_step, dynamic=False, fullgraph=True)
+                self.kind = "compiled"
+            except Exception as err:  # e.g. torch.compile is not supported on this Python
+                self._fall_back(describe_failure(err))
+
+    def _fall_back(self, reason: str) -> None:
+        self._compiled = None
+        self.kind, self.fallback_reason = "eager", reason
+        warnings.warn(
+            f"trainer.compile: training on the uncompiled step, the compiled one is not available here ({reason})",
+            CompileFallbackWarning,
+            stacklevel=3,
+        )
+
+    def __call__(self, *args, rows: int) -> dict[str, Tensor]:
+        """``member_step(*args)``; ``rows`` is the minibatch size (the graph is compiled for the first one seen)."""
+        if self._compiled is not None:
+            if self._compiled_rows is None:
+                self._compiled_rows = rows
+            if rows == self._compiled_rows:
+                first = self.compile_seconds is None
+                started = time.perf_counter()
+                limit = torch._dynamo.config.patch(recompile_limit=_GRAPHS_PER_PROCESS) if first else nullcontext()
+                try:  # no_grad: the in-place update is not differentiated (torch.func.grad ignores it)
+                    with torch.no_grad(), limit:
+                        terms = self._compiled(*args)
+                except Exception as err:  # the backends' errors have no common base class; nothing was updated
+                    self._fall_back(describe_failure(err))
+                else:
+                    if first:
+                        self.compile_seconds = time.perf_counter() - started
+                    return terms
+        with torch.no_grad():
+            return member_step(*args)
