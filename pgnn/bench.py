@@ -5,7 +5,8 @@ callbacks and TensorBoard logger, as in a normal run) against a minimal PyTorch 
 the same data for ``model=pgnn`` and ``model=ffnn``; data generation (control steps per
 second and seconds per environment for 1 and 2 workers) against MuJoCo's bare
 ``mj_step``; the peak memory of a training run; and the wall time of the ``table1`` and
-``table2`` sweeps (fixed epochs per job) one job at a time against joblib with 2 jobs.
+``table2`` sweeps (fixed epochs per job) one job at a time against joblib with 2 jobs; and (section
+``ensemble``) K runs trained as one stacked group against one run and the bare loop.
 Prints a table and writes JSON.
 """
 
@@ -47,14 +48,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="sweeps timed (default table1 table2; --quick: table2 flat_to_incline seed 0)",
     )
-    parser.add_argument("--skip", choices=("training", "generation", "memory", "sweep"), nargs="*", default=[])
+    parser.add_argument(
+        "--members",
+        type=_positive_int,
+        nargs="+",
+        default=None,
+        help="group sizes of the ensemble section (default 6 18 72; --quick: 3)",
+    )
+    parser.add_argument(
+        "--skip", choices=("training", "generation", "memory", "sweep", "ensemble"), nargs="*", default=[]
+    )
     parser.add_argument("--out", type=pathlib.Path, default=None, help="JSON file (default outputs/bench/...)")
     parser.add_argument("--data-dir", type=pathlib.Path, default=None, help="dataset cache for the training part")
     return parser.parse_args(argv)
 
 
 def run(args: argparse.Namespace) -> dict:
-    from pgnn.benchmarks import generation, sweep, training
+    from pgnn.benchmarks import ensemble, generation, sweep, training
 
     trajectories = args.trajectories or (6 if args.quick else 60)
     period = 1 if args.quick else 10
@@ -100,6 +110,13 @@ def run(args: argparse.Namespace) -> dict:
     if "training" not in args.skip:
         with tempfile.TemporaryDirectory(prefix="pgnn-bench-") as tmp:
             result["training"] = training.compare(train_overrides, epochs=epochs, output_dir=pathlib.Path(tmp))
+    if "ensemble" not in args.skip:
+        sizes = tuple(args.members or ((3,) if args.quick else ensemble.SIZES))
+        result["sizes"]["members"] = list(sizes)
+        with tempfile.TemporaryDirectory(prefix="pgnn-bench-ensemble-") as tmp:
+            result["ensemble"] = ensemble.compare(
+                train_overrides, epochs=epochs, sizes=sizes, output_dir=pathlib.Path(tmp)
+            )
     if "memory" not in args.skip:
         result["peak_memory_mb"] = training.peak_memory_mb([*train_overrides, "trainer.max_epochs=1"])
     if "generation" not in args.skip:
@@ -132,6 +149,20 @@ def format_table(result: dict) -> str:
             )
             if row["training_step"] != "compiled":
                 lines.append(f"  {model}: the compiled step fell back to eager: {row['fallback_reason']}")
+    if "ensemble" in result:
+        ens = result["ensemble"]
+        lines += [
+            "",
+            "members trained as one group (member-samples/s, PGNN, batch 16, 1 thread)",
+            f"  bare eager loop {ens['bare_eager_samples_per_s']:10.0f}",
+            f"  one run, uncompiled {ens['single_eager_samples_per_s']:10.0f}"
+            f"  ({ens['single_eager_ratio_vs_bare']:.2f}x bare)",
+        ]
+        for k, row in ens["runs"].items():
+            label = "one run, compiled" if k == "1" else f"K = {k} members"
+            lines.append(f"  {label:19} {row['member_samples_per_s']:10.0f}  ({row['ratio_vs_bare']:.2f}x bare)")
+            if row["training_step"] != "compiled":
+                lines.append(f"    (uncompiled: {row['fallback_reason']})")
     if "peak_memory_mb" in result:
         lines.append(f"peak memory of a training run: {result['peak_memory_mb']:.0f} MB")
     if "generation" in result:

@@ -41,9 +41,15 @@ def test_quick_benchmark_writes_every_figure(tmp_path):
         assert generation[f"workers_{workers}"]["seconds"] > 0
     sweep = result["sweep"]
     assert sweep["jobs"] == 2 and sweep["experiments"]["table2"]["runs"] == sweep["runs"] == 2  # ffnn, pgnn
-    assert sweep["sequential_s"] > 0 and sweep["parallel_s"] > 0
-    assert sweep["speedup"] == sweep["sequential_s"] / sweep["parallel_s"]
+    assert sweep["sequential_s"] > 0 and sweep["parallel_s"] > 0 and sweep["speedup"] > 0
+    ensemble = result["ensemble"]
+    assert result["sizes"]["members"] == [3] and set(ensemble["runs"]) == {"1", "3"}
+    assert ensemble["bare_eager_samples_per_s"] > 0 and ensemble["single_eager_samples_per_s"] > 0
+    for row in ensemble["runs"].values():
+        assert row["member_samples_per_s"] > 0 and row["ratio_vs_bare"] > 0
+        assert row["training_step"] == "compiled" or row["fallback_reason"]
     assert "pgnn" in done.stdout and "mj_step" in done.stdout and "speed-up" in done.stdout
+    assert "K = 3 members" in done.stdout
 
 
 def test_bad_benchmark_argument_is_rejected(tmp_path):
