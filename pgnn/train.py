@@ -39,6 +39,7 @@ from pgnn.callbacks.throughput import Throughput
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
+from pgnn.modules.baselines import BASELINES, fit_and_test_baseline
 from pgnn.modules.checkpoint import merge_member_checkpoints, read_checkpoint, write_checkpoint
 from pgnn.modules.member_group import ADAM_FIXED, AdamSettings, MemberGroup, MemberSpec
 from pgnn.reporting.collect import RESULTS_FORMAT_VERSION
@@ -159,6 +160,9 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not isinstance(cfg.model.loss.second_order, bool):
         raise ConfigError(f"model.loss.second_order = {cfg.model.loss.second_order!r} is invalid: true or false")
+    baseline = OmegaConf.select(cfg, "model.baseline")
+    if baseline is not None and baseline not in BASELINES:
+        raise ConfigError(f"model.baseline = {baseline!r} is invalid: allowed {list(BASELINES)} or null")
     if not isinstance(OmegaConf.select(cfg, "trainer.compile", default=True), bool):
         raise ConfigError(f"trainer.compile = {cfg.trainer.compile!r} is invalid: true or false")
     for key in ("early_stopping", "model_checkpoint"):
@@ -349,6 +353,10 @@ def _train_group(cfgs: list[DictConfig]) -> tuple[list[dict[str, Any] | Exceptio
         by_epoch: dict[int | None, list[_Member]] = {}
         for m in pending:
             by_epoch.setdefault(m.resume_epoch, []).append(m)
+        if OmegaConf.select(first, "model.baseline") is not None:
+            by_epoch = {}
+            for m, outcome in zip(pending, _test_baselines(pending, datamodule, t_start), strict=True):
+                outcomes[m.index] = outcome
         for part in by_epoch.values():
             results, objects = _fit_and_test(part, datamodule, t_start)
             for m, outcome in zip(part, results, strict=True):
@@ -495,27 +503,7 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
         for logger in loggers[k]:
             logger.log_metrics(scalars, step=trainer.current_epoch)
             logger.finalize("success")
-        results = {
-            "status": "ok",
-            "format_version": RESULTS_FORMAT_VERSION,
-            "config_hash": m.config_hash,
-            "scenario": m.cfg.scenario.name,
-            "regime": m.cfg.regime.regime,  # conf/regime/<name>.yaml, merged onto every env of the scenario
-            "train_envs": list(m.cfg.scenario.train),
-            "test_envs": list(m.cfg.scenario.test),
-            "model": m.cfg.model.name,
-            "penalty": {
-                "used": specs[k].use_penalty,
-                "kind": m.cfg.model.loss.penalty,
-                "second_order": m.cfg.model.loss.second_order,
-            },
-            "lambda_schedule": {"name": m.cfg.lambda_schedule.name, **schedule_params(m.cfg)},
-            "seed": m.cfg.seed,
-            "split_seed": m.cfg.data.split_seed,
-            "batch_size": m.cfg.data.batch_size,
-            "torch_threads": torch.get_num_threads(),
-            "dataset_hashes": datamodule.hashes,
-            "n_samples": {part: int(t["x"].shape[0]) for part, t in datamodule.parts.items()},
+        trained = {
             "epochs_run": record.epochs_run,
             "best_epoch": record.checkpoint_epoch if record.best_path else None,  # 0-based epoch tested
             "best_val_mse": record.checkpoint_score if record.best_path else None,
@@ -532,30 +520,83 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
                 "member_dirs": [str(other.out_dir) for other in members],
                 "member_samples_per_s": throughput.samples_per_second * len(members),
             },
-            "wall_time_s": time.perf_counter() - t_start,
             "train_time_s": throughput.seconds,
             "throughput_samples_per_s": throughput.samples_per_second,
             "throughput_per_epoch": throughput.epoch_rates,
             "checkpoint": record.best_path or "",
-            "test": test,
         }
-        results = _json_safe(results)
-        write_json_atomic(m.out_dir / RESULTS_FILE, results)
-        log.info(
-            "%s/%s seed %s: test mse %.4g, nmse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
-            results["scenario"],
-            results["model"],
-            results["seed"],
-            test["mse"],
-            test["nmse"],
-            test["violation_rate"],
-            results["epochs_run"],
-            results["best_epoch"],
-            format_duration(results["wall_time_s"]),
-            m.out_dir,
-        )
+        results = _write_results(m, datamodule, test, trained, t_start)
         outcomes.append(results)
     return outcomes, {"trainer": trainer, "module": module, "datamodule": datamodule}
+
+
+def _write_results(m: _Member, datamodule: ContactDataModule, test: dict, trained: dict, t_start: float) -> dict:
+    """Write and log ``results.json`` of one run: what it is, its data, ``trained`` (how it trained), ``test``."""
+    results = {
+        "status": "ok",
+        "format_version": RESULTS_FORMAT_VERSION,
+        "config_hash": m.config_hash,
+        "scenario": m.cfg.scenario.name,
+        "regime": m.cfg.regime.regime,  # conf/regime/<name>.yaml, merged onto every env of the scenario
+        "train_envs": list(m.cfg.scenario.train),
+        "test_envs": list(m.cfg.scenario.test),
+        "model": m.cfg.model.name,
+        "baseline": OmegaConf.select(m.cfg, "model.baseline"),
+        "penalty": {
+            "used": bool(m.cfg.model.use_penalty),
+            "kind": m.cfg.model.loss.penalty,
+            "second_order": m.cfg.model.loss.second_order,
+        },
+        "lambda_schedule": {"name": m.cfg.lambda_schedule.name, **schedule_params(m.cfg)},
+        "seed": m.cfg.seed,
+        "split_seed": m.cfg.data.split_seed,
+        "batch_size": m.cfg.data.batch_size,
+        "torch_threads": torch.get_num_threads(),
+        "dataset_hashes": datamodule.hashes,
+        "n_samples": {part: int(t["x"].shape[0]) for part, t in datamodule.parts.items()},
+        **trained,
+        "wall_time_s": time.perf_counter() - t_start,
+        "test": test,
+    }
+    results = _json_safe(results)
+    write_json_atomic(m.out_dir / RESULTS_FILE, results)
+    log.info(
+        "%s/%s seed %s: test mse %.4g, nmse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
+        results["scenario"],
+        results["model"],
+        results["seed"],
+        test["mse"],
+        test["nmse"],
+        test["violation_rate"],
+        results["epochs_run"],
+        results["best_epoch"],
+        format_duration(results["wall_time_s"]),
+        m.out_dir,
+    )
+    return results
+
+
+def _test_baselines(members: list[_Member], datamodule: ContactDataModule, t_start: float) -> list[dict]:
+    """Fit and test baseline models (``model.baseline``: constant, linear, rigid_body): nothing is trained."""
+    outcomes = []
+    for m in members:
+        test = fit_and_test_baseline(m.cfg.model.baseline, datamodule)
+        test["per_env"] = {datamodule.env_names[i]: metrics for i, metrics in test.get("per_env", {}).items()}
+        trained = {
+            "epochs_run": 0,
+            "best_epoch": None,
+            "best_val_mse": None,
+            "stopped_early": False,
+            "resumed_from": None,
+            "training_step": {"kind": "none", "fallback_reason": None, "compile_s": None},
+            "group": {"members": 1, "member_dirs": [str(m.out_dir)], "member_samples_per_s": None},
+            "train_time_s": 0.0,
+            "throughput_samples_per_s": None,
+            "throughput_per_epoch": [],
+            "checkpoint": "",
+        }
+        outcomes.append(_write_results(m, datamodule, test, trained, t_start))
+    return outcomes
 
 
 def _json_safe(obj: Any) -> Any:

@@ -1,6 +1,7 @@
 # Baseline FFNN (paper 5.1): MSE only, the penalty is never evaluated.
 name: ffnn
 use_penalty: false
+baseline: null           # a trained network; constant | linear | rigid_body: conf/model/<that>.yaml
 
 net:
   _target_: pgnn.modules.networks.MLP

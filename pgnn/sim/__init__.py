@@ -10,6 +10,7 @@ from pgnn.sim.closed_loop import Predict, evaluate_model, mujoco_predictor
 from pgnn.sim.observation import KINDS as OBSERVATION_KINDS
 from pgnn.sim.observation import Observation
 from pgnn.sim.preview import render_preview
+from pgnn.sim.rigid_body import rigid_body_qdd
 from pgnn.sim.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, simulation_steps, step_counts
 from pgnn.sim.scene import FRICTION_CONES, INTEGRATORS, Scene, build_scene
 
@@ -27,6 +28,7 @@ __all__ = [
     "mujoco_predictor",
     "plan_joint_path",
     "render_preview",
+    "rigid_body_qdd",
     "rollout",
     "sample_circles",
     "simulation_steps",
