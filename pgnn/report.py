@@ -37,7 +37,7 @@ def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> 
         in_regime = [c for c in cells if c.regime == regime]
         suffix, label = (f"_{regime}", f" (regime {regime})") if len(regimes) > 1 else ("", "")
         for name, scenarios, paper, title in (
-            ("table1", TABLE1_SCENARIOS, PAPER_TABLE1, "Table 1: average test MSE"),
+            ("table1", TABLE1_SCENARIOS, PAPER_TABLE1, "Table 1: test MSE (paper's standardisation)"),
             ("table2", TABLE2_SCENARIOS, PAPER_TABLE2, "Table 2: generalisation to another normal"),
         ):
             if any(c.scenario in scenarios for c in in_regime):

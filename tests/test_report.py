@@ -24,7 +24,7 @@ from test_statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
 from pgnn.reporting.collect import RESULTS_FORMAT_VERSION
-from pgnn.reporting.tables import Stat
+from pgnn.reporting.tables import Stat, model_sort_key
 
 SEEDS = range(6)
 # Average test MSE per seed. PGNN is lower than FFNN on every flat seed (resolved: 6 seeds, p = 2/64),
@@ -35,13 +35,25 @@ MSE = {
     ("incline", "ffnn"): [0.0042, 0.0051, 0.0038, 0.0047, 0.0044, 0.0040],
     ("incline", "pgnn"): [0.0035, 0.0062, 0.0036, 0.0052, 0.0039, 0.0046],
 }
+# nMSE per seed: PGNN lower on every flat seed, FFNN lower on every incline seed (both resolved: the
+# verdict is drawn from nMSE, where the standardised MSE above leaves the incline unresolved).
+NMSE = {
+    ("flat", "ffnn"): [0.52, 0.45, 0.61, 0.48, 0.57, 0.55],
+    ("flat", "pgnn"): [0.28, 0.25, 0.35, 0.27, 0.42, 0.33],
+    ("incline", "ffnn"): [0.21, 0.26, 0.19, 0.24, 0.22, 0.20],
+    ("incline", "pgnn"): [0.25, 0.30, 0.23, 0.27, 0.26, 0.24],
+}
 VIOLATION_RATE_TRUE = 0.25  # a property of the test data: the same for every run
 PAPER_SCHEDULE = {"name": "constant", "value": 50}
 
 
 def _test_metrics(scenario: str, model: str, seed: int) -> dict:
-    mse = MSE[(scenario, model)][seed]
+    mse, nmse = MSE[(scenario, model)][seed], NMSE[(scenario, model)][seed]
     return {
+        "nmse": nmse,
+        "nmse_per_joint": [nmse] * 7,
+        "mse_phys": _mse_phys(mse, seed),
+        "mse_phys_per_joint": [_mse_phys(mse, seed)] * 7,
         "mse": mse,
         "mse_contact": 1.2 * mse + 1e-4 * seed,
         "mse_free": 0.7 * mse,
@@ -51,8 +63,26 @@ def _test_metrics(scenario: str, model: str, seed: int) -> dict:
     }
 
 
-def _write_job(root: pathlib.Path, scenario: str, model: str, seed: int, test: dict, schedule=PAPER_SCHEDULE):
-    """A job directory as ``python -m pgnn.train -m`` leaves it: .hydra/config.yaml and results.json."""
+def _mse_phys(mse: float, seed: int) -> float:
+    return 900 * mse * (1 + 0.1 * seed)  # rad²/s⁴
+
+
+def _write_job(
+    root: pathlib.Path,
+    scenario: str,
+    model: str,
+    seed: int,
+    test: dict,
+    schedule=PAPER_SCHEDULE,
+    *,
+    penalty: bool = True,
+    envs: tuple[list[str], list[str]] | None = None,
+):
+    """A job directory as ``python -m pgnn.train -m`` leaves it: .hydra/config.yaml and results.json.
+
+    ``penalty=False`` leaves out the ``penalty`` block (as a baseline that trains no network may);
+    ``envs`` are the train and test environments, when the results name them.
+    """
     job = root / scenario / model / f"{schedule['name']}_{schedule['value']}" / f"seed{seed}"
     (job / ".hydra").mkdir(parents=True)
     config = {"scenario": {"name": scenario}, "model": {"name": model}, "seed": seed, "regime": {"regime": "smooth"}}
@@ -73,8 +103,13 @@ def _write_job(root: pathlib.Path, scenario: str, model: str, seed: int, test: d
         "best_epoch": 9,
         "wall_time_s": 1.0,
         "throughput_samples_per_s": 1e4,
+        "group": {"members": 1, "member_dirs": [str(job)], "member_samples_per_s": 1e4},
         "test": test,
     }
+    if not penalty:
+        del results["penalty"]
+    if envs is not None:
+        results["train_envs"], results["test_envs"] = envs
     (job / "results.json").write_text(json.dumps(results))
     return job
 
@@ -107,6 +142,63 @@ def ablation(tmp_path_factory) -> pathlib.Path:
     return root
 
 
+# Baselines and models beyond FFNN/PGNN: (scenario, model) -> nMSE per seed (seeds 0, 1, ...). The constant
+# predictor is deterministic, run once; "hybrid" and "projected" stand for models this report does not know.
+OTHER_NMSE = {
+    ("flat", "constant"): [1.02],
+    ("incline", "constant"): [1.07],
+    ("flat", "linear"): [0.81, 0.84, 0.79],
+    ("incline", "linear"): [0.66, 0.71, 0.69],
+    ("flat", "hybrid"): [0.31, 0.29, 0.33, 0.30, 0.36, 0.32],
+    ("flat", "projected"): [0.21, 0.22, 0.24, 0.20, 0.23, 0.25],
+}
+
+
+def _other_metrics(scenario: str, model: str, seed: int) -> dict:
+    nmse = OTHER_NMSE[(scenario, model)][seed]
+    return {"nmse": nmse, "mse_phys": 3.0 * nmse, "mse": 0.005 * nmse, "violation_rate": 0.5, "mse_free": 0.1}
+
+
+@pytest.fixture(scope="module")
+def baselines(tmp_path_factory) -> pathlib.Path:
+    """Constant and linear baselines on the flat and 45° planes, and two other models on the flat plane."""
+    root = tmp_path_factory.mktemp("baselines") / "baselines"
+    for (scenario, model), values in OTHER_NMSE.items():
+        for seed in range(len(values)):
+            test = _other_metrics(scenario, model, seed)
+            _write_job(root, scenario, model, seed, test, penalty=model != "constant")
+    return root
+
+
+# Table 2: (scenario, model) -> (standardised MSE, nMSE) per seed. Flat → 45° standardises with the flat
+# plane's small q̈ variance: a large standardised MSE for an nMSE near 1.
+TRANSFER = {
+    ("flat_to_incline", "ffnn"): ([2100.0, 1800.0, 2500.0], [3.1, 2.6, 3.9]),
+    ("flat_to_incline", "pgnn"): ([1300.0, 1450.0, 1380.0], [2.0, 2.1, 2.2]),
+    ("incline_to_flat", "ffnn"): ([46.0, 31.0, 62.0], [520.0, 340.0, 700.0]),
+    ("incline_to_flat", "pgnn"): ([49.0, 40.0, 58.0], [560.0, 430.0, 610.0]),
+}
+TRANSFER_ENVS = {
+    "flat_to_incline": (["flat_horizontal"], ["incline_horizontal"]),
+    "incline_to_flat": (["incline_horizontal"], ["flat_horizontal"]),
+}
+
+
+@pytest.fixture(scope="module")
+def transfer(tmp_path_factory) -> pathlib.Path:
+    """Table 2's rows: FFNN and PGNN trained on one plane and tested on the other, 3 seeds each."""
+    root = tmp_path_factory.mktemp("transfer") / "table2"
+    for (scenario, model), (mse, nmse) in TRANSFER.items():
+        for seed in range(3):
+            test = {"nmse": nmse[seed], "mse_phys": 10 * nmse[seed], "mse": mse[seed], "violation_rate": 0.1}
+            _write_job(root, scenario, model, seed, test, envs=TRANSFER_ENVS[scenario])
+    return root
+
+
+def _section(text: str, section: str) -> str:
+    return text.split(f"## {section}", 1)[1].split("\n## ", 1)[0]
+
+
 def _cells(text: str, start: str, section: str | None = None) -> list[str]:
     """The cells of the first table row starting with ``start`` (in ``## section`` when given)."""
     if section is not None:
@@ -116,7 +208,7 @@ def _cells(text: str, start: str, section: str | None = None) -> list[str]:
 
 
 def _ratio_cells(text: str, label: str, section: str = "Table 1") -> list[str]:
-    """Environment, ours, seeds, Wilcoxon p, verdict, paper: the paired-ratio row of ``label``."""
+    """Environment, ours (nMSE), seeds, Wilcoxon p, verdict, ours (standardised), paper: a paired-ratio row."""
     after = text.split(f"## {section}", 1)[1].split("Paired ratio", 1)[1]
     return _cells(after, f"| {label} |")
 
@@ -166,30 +258,36 @@ def test_report_cli_writes_the_tables_csv_and_figures(sweep, tmp_path):
 
 def test_each_cell_is_the_mean_and_bootstrap_ci_over_seeds_beside_the_paper(sweep, tmp_path):
     text = report([sweep], tmp_path).read_text()
+    header = _cells(_section(text, "Table 1"), "| Environment |")
+    assert header[2:7] == ["nMSE", "MSE phys (rad²/s⁴)", "MSE (paper's standardisation)", "paper", "seeds"]
     for scenario, label, model, paper in (
         ("flat", "Flat plane", "ffnn", "1.744"),
         ("flat", "Flat plane", "pgnn", "0.221"),
         ("incline", "45° plane", "ffnn", "4.880"),
     ):
         cells = _cells(text, f"| {label} | {model.upper()} |")
-        mse = MSE[(scenario, model)]
-        _assert_estimate(cells[2], np.mean(mse), _exact_bootstrap_ci(mse))
-        assert cells[3] == "6" and cells[4] == paper  # seeds, and the paper's value beside ours
+        nmse, mse = NMSE[(scenario, model)], MSE[(scenario, model)]
+        phys = [_mse_phys(m, s) for s, m in enumerate(mse)]
+        _assert_estimate(cells[2], np.mean(nmse), _exact_bootstrap_ci(nmse))  # nMSE leads
+        _assert_estimate(cells[3], np.mean(phys), _exact_bootstrap_ci(phys))
+        _assert_estimate(cells[4], np.mean(mse), _exact_bootstrap_ci(mse))  # the standardised MSE ...
+        assert cells[5] == paper and cells[6] == "6"  # ... beside the paper's value; seeds
         contact = [_test_metrics(scenario, model, s)["mse_contact"] for s in SEEDS]
-        _assert_estimate(cells[5], np.mean(contact), _exact_bootstrap_ci(contact))
+        _assert_estimate(cells[7], np.mean(contact), _exact_bootstrap_ci(contact))
         rate = [_test_metrics(scenario, model, s)["violation_rate"] for s in SEEDS]
-        _assert_estimate(cells[7], np.mean(rate), _exact_bootstrap_ci(rate))
-        assert cells[8] == "0.25 [0.25, 0.25]"  # the same on every seed: the CI of a constant
+        _assert_estimate(cells[9], np.mean(rate), _exact_bootstrap_ci(rate))
+        assert cells[10] == "0.25 [0.25, 0.25]"  # the same on every seed: the CI of a constant
     assert "no runs (**incomplete**)" in _cells(text, "| All data | FFNN |")[2]  # a row of Table 1 not run
+    assert "\nNo baseline was run for this table (none of `model=constant`, " in _section(text, "Table 1")
 
 
 def test_the_paired_ratio_has_its_bootstrap_ci_wilcoxon_p_and_verdict(sweep, tmp_path):
     text = report([sweep], tmp_path).read_text()
     for label, scenario, paper, verdict in (
         ("Flat plane", "flat", "7.89", "PGNN lower"),
-        ("45° plane", "incline", "17.81", "not resolved"),
+        ("45° plane", "incline", "17.81", "FFNN lower"),  # on nMSE; the standardised MSE would not resolve it
     ):
-        logs = np.log(MSE[(scenario, "ffnn")]) - np.log(MSE[(scenario, "pgnn")])
+        logs = np.log(NMSE[(scenario, "ffnn")]) - np.log(NMSE[(scenario, "pgnn")])
         cells = _ratio_cells(text, label)
         shown, low, high = _estimate(cells[1])
         low_log, high_log = _exact_bootstrap_ci(logs)
@@ -198,11 +296,13 @@ def test_the_paired_ratio_has_its_bootstrap_ci_wilcoxon_p_and_verdict(sweep, tmp
         assert low == pytest.approx(np.exp(low_log), rel=5e-3, abs=tolerance)
         assert high == pytest.approx(np.exp(high_log), rel=5e-3, abs=tolerance)
         assert cells[2] == "6" and float(cells[3]) == pytest.approx(brute_force_wilcoxon(list(logs)), rel=5e-3)
-        assert cells[4] == verdict and cells[5] == paper
+        assert cells[4] == verdict and cells[6] == paper
+        standardised = np.log(MSE[(scenario, "ffnn")]) - np.log(MSE[(scenario, "pgnn")])
+        assert _estimate(cells[5])[0] == pytest.approx(np.exp(standardised.mean()), rel=5e-3)  # beside the paper's
     assert float(_ratio_cells(text, "Flat plane")[3]) == pytest.approx(2 / 64, rel=5e-3)  # all 6 one way
     words = text.split("In words:", 1)[1].split("\n## ", 1)[0]
-    assert "- Flat plane: PGNN lower (FFNN / PGNN " in words and ", p = 0.0312, 6 seeds)" in words
-    assert "- 45° plane: not resolved (FFNN / PGNN " in words
+    assert "- Flat plane, nMSE: PGNN lower (FFNN / PGNN " in words and ", p = 0.0312, 6 seeds)" in words
+    assert "- 45° plane, nMSE: FFNN lower (FFNN / PGNN " in words
     assert "resolved when the CI excludes 1 and p < 0.05" in text  # the rule is stated
 
 
@@ -216,8 +316,8 @@ def test_a_metric_missing_for_a_seed_shows_its_n(sweep, tmp_path):
     text = report([copy], tmp_path / "report").read_text()
     cells = _cells(text, "| Flat plane | FFNN |")
     free = [0.7 * m for s, m in enumerate(MSE[("flat", "ffnn")]) if s != 2]
-    assert cells[3] == "6" and cells[6].endswith(" (n = 5)")
-    _assert_estimate(cells[6].removesuffix(" (n = 5)"), np.mean(free), _exact_bootstrap_ci(free))
+    assert cells[6] == "6" and cells[8].endswith(" (n = 5)")
+    _assert_estimate(cells[8].removesuffix(" (n = 5)"), np.mean(free), _exact_bootstrap_ci(free))
 
 
 def test_missing_job_is_reported_incomplete_not_averaged(sweep, tmp_path):
@@ -228,8 +328,8 @@ def test_missing_job_is_reported_incomplete_not_averaged(sweep, tmp_path):
     assert "23 of 24 expected jobs finished: **INCOMPLETE**" in text
     assert "started but left no results.json" in text and "(flat, pgnn, seed 1)" in text
     cells = _cells(text, "| Flat plane | PGNN |")
-    assert cells[3] == "5 of 6 (**incomplete**)"
-    kept = [m for s, m in enumerate(MSE[("flat", "pgnn")]) if s != 1]
+    assert cells[6] == "5 of 6 (**incomplete**)"
+    kept = [m for s, m in enumerate(NMSE[("flat", "pgnn")]) if s != 1]
     _assert_estimate(cells[2], np.mean(kept), _exact_bootstrap_ci(kept))
     assert _ratio_cells(text, "Flat plane")[2] == "5"  # the ratio pairs the 5 seeds left
 
@@ -241,7 +341,7 @@ def test_a_job_found_in_two_sweeps_is_counted_once(sweep, tmp_path):
     assert "48 of 48 expected jobs finished: complete." in text
     assert "24 runs repeat a setting and seed already found; each is counted once:" in text
     assert text.count("(same test MSE)") == 24
-    assert _cells(text, "| Flat plane | PGNN |")[3] == "6"  # seeds 0-5, not each twice
+    assert _cells(text, "| Flat plane | PGNN |")[6] == "6"  # seeds 0-5, not each twice
     assert len(list(csv.DictReader((tmp_path / "report" / "results.csv").open()))) == 24
 
 
@@ -257,9 +357,11 @@ def test_lambda_ablation_table_and_figures_beside_the_ffnn_baseline(sweep, ablat
         ["`constant(value=1.0)`", "1"],
         ["`constant(value=50.0)`", "50"],
     ]
-    assert rows[1][3] == f"{MSE[('flat', 'pgnn')][0] * 1.5:.4g}" and rows[1][4] == "1"  # one seed: its value alone
-    assert rows[-1][4] == "6"  # constant 50: seed 0 from both sweeps once, seeds 1-5 from Table 1's
-    assert _cells(text, "| Flat plane | PGNN |")[3] == "6"  # Table 1's row is the paper's schedule, not another λ
+    assert rows[1][4] == f"{MSE[('flat', 'pgnn')][0] * 1.5:.4g}" and rows[1][5] == "1"  # one seed: its value alone
+    assert rows[1][3] == f"{NMSE[('flat', 'pgnn')][0]:.4g}"  # nMSE first
+    assert rows[-1][5] == "6"  # constant 50: seed 0 from both sweeps once, seeds 1-5 from Table 1's
+    assert _cells(text, "| Flat plane | PGNN |")[6] == "6"  # Table 1's row is the paper's schedule, not another λ
+    assert "\nNo baseline was run for this table" in section
     for name in ("ablation_mse_vs_lambda.png", "ablation_tradeoff.png"):
         assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG" and f"![{name}]({name})" in text
 
@@ -274,10 +376,12 @@ def test_a_penalty_variant_is_reported_apart_from_the_papers_pgnn(sweep, tmp_pat
     text = report([sweep, variant], tmp_path / "report").read_text()
     repeats = [line for line in text.splitlines() if " repeats `" in line]
     assert len(repeats) == 18 and not any("/flat/pgnn/" in line for line in repeats)  # all but the variant
-    assert _cells(text, "| Flat plane | PGNN |")[3] == "6"  # the paper's first-order PGNN only
-    other = _cells(text, "| flat | pgnn (second-order) |", section="Other runs")
-    assert other[2] == "`constant(value=50.0)`" and other[4] == "6"
-    _assert_estimate(other[3], np.mean(MSE[("flat", "pgnn")]), _exact_bootstrap_ci(MSE[("flat", "pgnn")]))
+    assert _cells(text, "| Flat plane | PGNN |")[6] == "6"  # the paper's first-order PGNN only
+    variant = _cells(text, "| Flat plane | PGNN (second-order) |", section="Table 1")  # its own row
+    assert variant[6] == "6" and variant[5] == "—"  # the paper has no such row
+    _assert_estimate(variant[4], np.mean(MSE[("flat", "pgnn")]), _exact_bootstrap_ci(MSE[("flat", "pgnn")]))
+    assert _cells(text, "| 45° plane | PGNN (second-order) |")[2] == "no runs"  # run on the flat plane only
+    assert "## Other runs" not in text  # every run is in a table
 
 
 def test_the_report_names_no_absolute_path(sweep, ablation, tmp_path):
@@ -299,6 +403,111 @@ def test_the_report_names_no_absolute_path(sweep, ablation, tmp_path):
     assert f"- `{ours}/{job}` repeats `{theirs}/{job}` (same test MSE)" in text
     paths = [row["path"] for row in csv.DictReader((out / "results.csv").open())]
     assert paths and all(not p.startswith("/") and (common / p / "results.json").is_file() for p in paths)
+
+
+def test_baselines_and_other_models_get_their_own_rows_in_order(sweep, baselines, ablation, tmp_path):
+    text = report([sweep, baselines, ablation], tmp_path).read_text()
+    table = _section(text, "Table 1").split("Paired ratio", 1)[0]
+    flat = [_cells(line, "|") for line in table.splitlines() if line.startswith("| Flat plane |")]
+    # baselines first, then the paper's models, then the rest alphabetically (not "hybrid" before "linear")
+    order = ["constant (baseline)", "linear (baseline)", "FFNN", "PGNN", "hybrid", "projected"]
+    assert [row[1] for row in flat] == order
+    incline = [_cells(line, "|") for line in table.splitlines() if line.startswith("| 45° plane |")]
+    assert [row[1] for row in incline] == order  # a model of the table gets a row in every environment ...
+    assert incline[4][2] == "no runs" and incline[4][6] == "0"  # ... saying where it was not run
+    all_data = [_cells(line, "|")[1:3] for line in table.splitlines() if line.startswith("| All data |")]
+    assert all_data == [["FFNN", "no runs (**incomplete**)"], ["PGNN", "no runs (**incomplete**)"]]  # nothing run
+    constant = _cells(table, "| Flat plane | constant (baseline) |")
+    assert constant[2] == "1.02" and constant[5] == "—" and constant[6] == "1"  # one run: complete, no interval
+    linear = _cells(table, "| 45° plane | linear (baseline) |")
+    values = OTHER_NMSE[("incline", "linear")]
+    # three values: the percentile bootstrap interval is their range
+    assert linear[2] == f"{np.mean(values):.4g} [{min(values):.3g}, {max(values):.3g}]" and linear[6] == "3"
+    phys, mse = (np.mean([_other_metrics("incline", "linear", s)[k] for s in range(3)]) for k in ("mse_phys", "mse"))
+    assert _estimate(linear[3])[0] == pytest.approx(phys, rel=5e-4)
+    assert _estimate(linear[4])[0] == pytest.approx(mse, rel=5e-4)
+    projected = _cells(table, "| Flat plane | projected |")
+    values = OTHER_NMSE[("flat", "projected")]
+    _assert_estimate(projected[2], np.mean(values), _exact_bootstrap_ci(values))
+    assert projected[6] == "6" and projected[8] == "0.1 [0.1, 0.1]"  # MSE free
+    _assert_estimate(
+        _cells(table, "| Flat plane | FFNN |")[2],
+        np.mean(NMSE[("flat", "ffnn")]),
+        _exact_bootstrap_ci(NMSE[("flat", "ffnn")]),
+    )
+    assert "No baseline was run" not in table
+    section = _section(text, "λ-schedule ablation")  # the baselines beside FFNN there too
+    rows = [_cells(line, "|")[1] for line in section.splitlines() if line.startswith("| Flat plane |")]
+    assert rows[:3] == ["constant (baseline)", "linear (baseline)", "FFNN (no penalty)"]
+    assert "No baseline was run" not in section and "## Other runs" not in text
+    assert _ratio_cells(text, "Flat plane")[2] == "6"  # the ratio is still FFNN / PGNN
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert {r["model"] for r in rows} == {"constant", "linear", "ffnn", "pgnn", "hybrid", "projected"}
+    assert {r["group_members"] for r in rows} == {"1"}
+
+
+def test_model_order_is_baselines_then_the_papers_then_alphabetical():
+    names = ["projected", "pgnn (second-order)", "pgnn", "ffnn", "rigid_body", "hybrid", "linear", "constant"]
+    assert sorted(names, key=model_sort_key) == [
+        "constant",
+        "linear",
+        "rigid_body",
+        "ffnn",
+        "pgnn",
+        "hybrid",
+        "pgnn (second-order)",
+        "projected",
+    ]
+
+
+def test_table2_explains_the_two_scales_with_these_runs_factors(sweep, transfer, tmp_path):
+    text = report([sweep, transfer], tmp_path).read_text()
+    table = _section(text, "Table 2")
+    cells = _cells(table, "| Flat → 45° | FFNN |")
+    mse, nmse = TRANSFER[("flat_to_incline", "ffnn")]
+    assert _estimate(cells[2])[0] == pytest.approx(np.mean(nmse), rel=5e-4)
+    assert _estimate(cells[4])[0] == pytest.approx(np.mean(mse), rel=5e-4) and cells[5] == "5.633"
+    assert "\nNo baseline was run for this table" in table
+    paragraph = next(line for line in table.splitlines() if line.startswith("Reading Table 2:"))
+    assert "*training* environment" in paragraph and "1 is the score of always predicting the test mean" in paragraph
+    for scenario, label in (("flat_to_incline", "Flat → 45°"), ("incline_to_flat", "45° → flat")):
+        runs = [TRANSFER[(scenario, m)] for m in ("ffnn", "pgnn")]
+        factor = np.exp(np.mean([np.log(a / b) for mse, nmse in runs for a, b in zip(mse, nmse, strict=True)]))
+        train, test = (envs[0] for envs in TRANSFER_ENVS[scenario])
+        match = re.search(rf"about (\S+) for {label} \(6 runs; trained on `{train}`, tested on `{test}`\)", paragraph)
+        assert match and float(match[1]) == pytest.approx(factor, rel=0.05), paragraph  # 2 significant digits
+    within = [
+        np.exp(np.mean([np.log(MSE[(sc, m)][s] / NMSE[(sc, m)][s]) for m in ("ffnn", "pgnn") for s in SEEDS]))
+        for sc in ("flat", "incline")
+    ]
+    match = re.search(r"against (\S+) to (\S+) in Table 1", paragraph)
+    assert match and [float(g) for g in match.groups()] == pytest.approx(sorted(within), rel=0.05)
+    assert "Reading Table 2" not in _section(text, "Table 1")
+
+
+def test_results_without_nmse_still_render(sweep, transfer, tmp_path):
+    old = tmp_path / "old"
+    for source in (sweep, transfer):
+        shutil.copytree(source, old / source.name)
+    for path in old.rglob("results.json"):
+        results = json.loads(path.read_text())
+        for key in ("nmse", "nmse_per_joint", "mse_phys", "mse_phys_per_joint"):
+            results["test"].pop(key, None)
+        del results["group"], results["penalty"]["kind"]  # older still: no group, no penalty kind
+        results.pop("train_envs", None)
+        path.write_text(json.dumps(results))
+    text = report([old], tmp_path / "report").read_text()
+    cells = _cells(text, "| Flat plane | FFNN |")
+    assert cells[2] == "—" and cells[3] == "—" and cells[6] == "6"
+    _assert_estimate(cells[4], np.mean(MSE[("flat", "ffnn")]), _exact_bootstrap_ci(MSE[("flat", "ffnn")]))
+    ratio = _ratio_cells(text, "Flat plane")
+    assert ratio[1] == "—" and ratio[2] == "0" and ratio[4] == "no nMSE in these results"
+    logs = np.log(MSE[("flat", "ffnn")]) - np.log(MSE[("flat", "pgnn")])
+    assert _estimate(ratio[5])[0] == pytest.approx(np.exp(logs.mean()), rel=5e-3)  # the standardised ratio stays
+    assert "- Flat plane: no nMSE in these results (written before nMSE was recorded): no verdict" in text
+    assert "These results have no nMSE (written before it was recorded)" in _section(text, "Table 2")
+    rows = list(csv.DictReader((tmp_path / "report" / "results.csv").open()))
+    assert rows and all(r["nmse"] == "" and r["group_members"] == "" for r in rows)
 
 
 def test_report_on_a_directory_without_results_fails_clearly(tmp_path, capsys):
@@ -323,16 +532,19 @@ def test_report_reads_what_training_writes(tmp_path, data_dir):
 
     from pgnn.train import train
 
-    mse = {}
+    tests = {}
     for model in ("ffnn", "pgnn"):
         results, _ = train(make_cfg(tmp_path / "runs" / model, data_dir, f"model={model}", "trainer.max_epochs=1"))
-        mse[model] = json.loads((tmp_path / "runs" / model / "results.json").read_text())["test"]["mse"]
-        assert results["test"]["mse"] == mse[model]
+        tests[model] = json.loads((tmp_path / "runs" / model / "results.json").read_text())["test"]
+        assert results["test"]["mse"] == tests[model]["mse"]
     text = report([tmp_path / "runs"], tmp_path / "report").read_text()
     assert "2 finished runs" in text
     for model in ("ffnn", "pgnn"):
         cells = _cells(text, f"| Flat plane | {model.upper()} |")
-        assert float(cells[2]) == pytest.approx(mse[model], rel=5e-4) and cells[3] == "1"  # one seed: no interval
+        for column, key in ((2, "nmse"), (3, "mse_phys"), (4, "mse")):
+            assert float(cells[column]) == pytest.approx(tests[model][key], rel=5e-4)
+        assert cells[6] == "1"  # one seed: no interval
     ratio = _ratio_cells(text, "Flat plane")
-    assert float(ratio[1]) == pytest.approx(mse["ffnn"] / mse["pgnn"], rel=5e-3)
+    assert float(ratio[1]) == pytest.approx(tests["ffnn"]["nmse"] / tests["pgnn"]["nmse"], rel=5e-3)
+    assert float(ratio[5]) == pytest.approx(tests["ffnn"]["mse"] / tests["pgnn"]["mse"], rel=5e-3)
     assert ratio[2] == "1" and ratio[3] == "1" and ratio[4] == "not resolved"

@@ -36,9 +36,12 @@ class Run:
 
     @property
     def model(self) -> str:
-        """``ffnn``, ``pgnn`` (the paper's hinge on uᵀJ_c q̈), or ``pgnn`` with its penalty variant named."""
-        penalty = self.results["penalty"]
-        if not penalty["used"]:
+        """``model=`` (``ffnn``, a baseline, ...), or ``pgnn`` with its penalty variant named (not the paper's hinge).
+
+        A results.json without a ``penalty`` block (a baseline that trains no network) has no penalty.
+        """
+        penalty = self.results.get("penalty") or {}
+        if not penalty.get("used"):
             return self.results["model"]
         variant = [f"{penalty['kind']} penalty"] if penalty.get("kind", PAPER_PENALTY) != PAPER_PENALTY else []
         variant += ["second-order"] if penalty.get("second_order") else []
@@ -51,7 +54,7 @@ class Run:
     @property
     def schedule(self) -> str:
         """The λ schedule and its parameters, e.g. ``constant(value=50.0)``; ``-`` without a penalty."""
-        if not self.results["penalty"]["used"]:
+        if not (self.results.get("penalty") or {}).get("used"):
             return "-"
         params = {
             k: float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v

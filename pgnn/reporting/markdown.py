@@ -8,20 +8,26 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 import pathlib
+import statistics
 from collections.abc import Callable
 
 from pgnn.reporting import statistics as stats
-from pgnn.reporting.collect import Sweep
+from pgnn.reporting.collect import Run, Sweep
 from pgnn.reporting.figures import schedule_magnitude
 from pgnn.reporting.tables import (
     ABLATION_COLUMNS,
+    BASELINE_MODELS,
+    LEADING_COLUMNS,
     METRICS,
     OTHER_RUNS_COLUMNS,
+    PAPER_MODELS,
     PAPER_TABLE1,
     PAPER_TABLE2,
     PAPER_TABLE_COLUMNS,
+    RATIO_METRIC,
     SCENARIO_LABELS,
     TABLE1_SCENARIOS,
     TABLE2_SCENARIOS,
@@ -29,7 +35,10 @@ from pgnn.reporting.tables import (
     Stat,
     ablated_scenarios,
     main_cell,
+    model_label,
+    model_sort_key,
     paired_ratio,
+    table_models,
 )
 
 CSV_COLUMNS = (
@@ -38,6 +47,8 @@ CSV_COLUMNS = (
     "model",
     "schedule",
     "seed",
+    "nmse",
+    "mse_phys",
     "mse",
     "mse_pooled",
     "mse_contact",
@@ -50,6 +61,7 @@ CSV_COLUMNS = (
     "best_epoch",
     "wall_time_s",
     "throughput_samples_per_s",
+    "group_members",
     "path",
 )
 
@@ -74,6 +86,7 @@ def results_csv(sweep: Sweep, sources: list[pathlib.Path] | None = None) -> str:
                     k: run.results.get(k)
                     for k in ("epochs_run", "best_epoch", "wall_time_s", "throughput_samples_per_s")
                 },
+                "group_members": (run.results.get("group") or {}).get("members"),
                 "path": label(run.path),
             }
         )
@@ -105,7 +118,11 @@ def regimes_of(cells: list[Cell]) -> list[str]:
 
 
 def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path], figures: list[str]) -> str:
-    """The whole report: completeness, Table 1, Table 2 and the λ ablation (once per contact regime), figures."""
+    """The whole report: completeness, Table 1, Table 2 and the λ ablation (once per contact regime), figures.
+
+    Every cell no table shows as a row (another scenario, a model's other λ schedules) is listed under
+    "Other runs".
+    """
     regimes = regimes_of(cells)
     label = path_labeller(sources)
     lines = ["# pgnn report", "", "Sources: " + ", ".join(f"`{label(s)}`" for s in sources)]
@@ -116,20 +133,59 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
         ("Table 1 — learning discontinuous dynamics", TABLE1_SCENARIOS, PAPER_TABLE1),
         ("Table 2 — generalising to a different contact normal", TABLE2_SCENARIOS, PAPER_TABLE2),
     ]
+    shown: set[int] = set()  # id() of every cell shown as a row of a table
     for regime in regimes:  # runs of different regimes learn from different data: never one table
         in_regime = [c for c in cells if c.regime == regime]
+        runs = [r for r in sweep.runs if r.regime == regime]
         suffix = f" (regime `{regime}`)" if len(regimes) > 1 else ""
         for title, scenarios, paper in tables:
             if any(c.scenario in scenarios for c in in_regime):
-                lines += _paper_table(title + suffix, scenarios, paper, sweep, in_regime, regime)
-        lines += _ablation(in_regime, suffix)
-    in_tables = set(TABLE1_SCENARIOS) | set(TABLE2_SCENARIOS)
-    other = [c for c in cells if c.scenario not in in_tables or c.model not in ("ffnn", "pgnn")]
-    if other:  # other scenarios, and penalty variants (second-order, squared hinge) beside the tables
+                rows = table_rows(in_regime, scenarios)
+                shown |= {id(cell) for _, _, cell in rows if cell is not None}
+                notes = _scale_paragraph(runs) if scenarios == TABLE2_SCENARIOS else []
+                lines += _paper_table(title + suffix, rows, paper, sweep, runs, regime, notes)
+        ablation = ablation_rows(in_regime)
+        shown |= {id(cell) for _, _, cell in ablation}
+        lines += _ablation(ablation, suffix)
+    other = sorted(
+        (c for c in cells if id(c) not in shown),
+        key=lambda c: (c.regime, c.scenario, model_sort_key(c.model), c.schedule),
+    )
+    if other:  # other scenarios, and the λ schedules of a model beside the one its table row shows
         lines += ["## Other runs", "", *_cell_table(other), ""]
     if figures:
         lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
     return "\n".join(lines)
+
+
+def table_rows(cells: list[Cell], scenarios) -> list[tuple[str, str, Cell | None]]:
+    """(scenario, model, cell) of each row of a paper table: per scenario, every model of the table in order.
+
+    FFNN and PGNN have a row in every scenario (None: no runs, the table is incomplete); any other model
+    of the table has one in every scenario where something was run, so a model left out of one shows. The
+    cell of a model run with several λ schedules is :func:`pgnn.reporting.tables.main_cell`'s.
+    """
+    models = table_models(cells, scenarios)
+    rows = []
+    for scenario in scenarios:
+        run_here = any(c.scenario == scenario for c in cells)
+        found = [(scenario, model, main_cell(cells, scenario, model)) for model in models]
+        rows += [row for row in found if run_here or row[1] in PAPER_MODELS]
+    return rows
+
+
+def ablation_rows(cells: list[Cell]) -> list[tuple[str, float | None, Cell]]:
+    """(scenario, λ, cell) of each λ-ablation row: the baselines and FFNN (λ None), then PGNN in increasing λ."""
+    rows: list[tuple[str, float | None, Cell]] = []
+    for scenario in ablated_scenarios(cells):
+        references = [m for m in table_models(cells, (scenario,)) if m in (*BASELINE_MODELS, "ffnn")]
+        rows += [(scenario, None, c) for c in (main_cell(cells, scenario, m) for m in references) if c is not None]
+        pgnn = sorted(
+            (c for c in cells if c.model == "pgnn" and c.scenario == scenario),
+            key=lambda c: schedule_magnitude(c.schedule),
+        )
+        rows += [(scenario, schedule_magnitude(c.schedule)[1], c) for c in pgnn]
+    return rows
 
 
 def _completeness(sweep: Sweep, label: Callable[[pathlib.Path], str]) -> list[str]:
@@ -153,70 +209,177 @@ def _completeness(sweep: Sweep, label: Callable[[pathlib.Path], str]) -> list[st
 
 CELL_NOTE = (
     f"Each cell: mean over seeds [95 % CI of the mean: percentile bootstrap, {stats.N_RESAMPLES:,} resamples]; "
-    "a single seed shows its value alone; (n = k) where a metric is missing for some of the row's seeds. "
+    "a single seed shows its value alone; (n = k) where a metric is missing for some of the row's seeds "
+    "(— where it is missing for all: results written before that metric was recorded). "
     "With few seeds the bootstrap interval is narrow (with 3 it is the seeds' range)."
 )
+METRICS_NOTE = (
+    "nMSE: for each joint, the MSE of q̈ in physical units divided by the variance of the test set's own q̈, "
+    "averaged over the joints (always predicting the test mean scores 1; lower is better). MSE phys: the MSE of "
+    "q̈ in rad²/s⁴, averaged over the joints. MSE (paper's standardisation): per-trajectory MSE of q̈ "
+    "standardised with the *training* environment's mean and standard deviation, averaged over the test "
+    "trajectories: the metric of the paper's tables, shown beside the paper's value. MSE contact / free: that "
+    "standardised MSE over the in-contact / contact-free test samples. Violation rate: fraction of in-contact "
+    "test samples with uᵀJ_c q̈ < 0, for the model's prediction and for the ground-truth label."
+)
+NO_BASELINE = (
+    "No baseline was run for this table (none of "
+    + ", ".join(f"`model={m}`" for m in BASELINE_MODELS)
+    + "): there is no reference predictor to read the learned models against."
+)
+NO_NMSE = "no nMSE in these results"
 
 
-def _paper_table(title: str, scenarios, paper: dict, sweep: Sweep, cells: list[Cell], regime: str) -> list[str]:
+def _paper_table(
+    title: str,
+    rows: list[tuple[str, str, Cell | None]],
+    paper: dict,
+    sweep: Sweep,
+    runs: list[Run],
+    regime: str,
+    notes: list[str],
+) -> list[str]:
+    scenarios = list(dict.fromkeys(scenario for scenario, _, _ in rows))
     seeds_asked = _seeds_asked(sweep, scenarios, regime)
-    runs = [r for r in sweep.runs if r.regime == regime]
-    # every seed any row of this table ran: a row with fewer seeds than that is incomplete
-    table_seeds = {
-        s for sc in scenarios for mo in ("ffnn", "pgnn") for s in getattr(main_cell(cells, sc, mo), "seeds", [])
-    }
+    # every seed FFNN or PGNN ran in this table: a learned model's row with fewer seeds is incomplete. A
+    # baseline is held only to the jobs it was given (a deterministic one may well be run once).
+    table_seeds = {s for _, model, cell in rows if cell is not None and model in PAPER_MODELS for s in cell.seeds}
+    columns = [*(METRICS[k] for k in LEADING_COLUMNS), METRICS["mse"], "paper", "seeds"]
+    columns += [METRICS[k] for k in PAPER_TABLE_COLUMNS]
     lines = [
         f"## {title}",
         "",
-        "Average test MSE: per-trajectory MSE of the standardised q̈, averaged over the test trajectories. "
-        "Violation rate: fraction of in-contact test samples with uᵀJ_c q̈ < 0, for the model's prediction "
-        "and for the ground-truth label. " + CELL_NOTE,
+        METRICS_NOTE + " " + CELL_NOTE,
         "",
-        "| Environment | Model | ours | seeds | paper | " + " | ".join(METRICS[k] for k in PAPER_TABLE_COLUMNS) + " |",
-        "|---|---|---|---|---|" + "---|" * len(PAPER_TABLE_COLUMNS),
+        "| Environment | Model | " + " | ".join(columns) + " |",
+        "|---|---|" + "---|" * len(columns),
     ]
-    for scenario in scenarios:
-        for model in ("ffnn", "pgnn"):
-            cell = main_cell(cells, scenario, model)
-            label = SCENARIO_LABELS.get(scenario, scenario)
-            reference = paper.get((scenario, model))
-            paper_text = f"{reference:.3f}" if reference is not None else "—"
-            if cell is None:
-                empty = " |" * len(PAPER_TABLE_COLUMNS)
-                lines.append(f"| {label} | {model.upper()} | no runs (**incomplete**) | 0 | {paper_text} |{empty}")
-                continue
+    for scenario, model, cell in rows:
+        reference = paper.get((scenario, model))
+        paper_text = f"{reference:.3f}" if reference is not None else "—"
+        if cell is None:
+            missing = "no runs (**incomplete**)" if model in PAPER_MODELS else "no runs"
+            values = [missing, *[""] * len(LEADING_COLUMNS), paper_text, "0", *[""] * len(PAPER_TABLE_COLUMNS)]
+        else:
             n = cell.metrics["mse"].n
-            wanted = len(seeds_asked.get((scenario, model), set()) | table_seeds)
+            asked = seeds_asked.get((scenario, model), set())
+            wanted = len(asked if model in BASELINE_MODELS else asked | table_seeds)
             seeds = f"{n}" if n >= wanted else f"{n} of {wanted} (**incomplete**)"
-            lines.append(
-                f"| {label} | {model.upper()} | {_cell(cell.metrics['mse'], n)} | {seeds} | {paper_text} | "
-                + " | ".join(_cell(cell.metrics[k], n) for k in PAPER_TABLE_COLUMNS)
-                + " |"
-            )
-    comparisons = [(scenario, paired_ratio(runs, scenario)) for scenario in scenarios]
+            values = [_cell(cell.metrics[k], n) for k in (*LEADING_COLUMNS, "mse")] + [paper_text, seeds]
+            values += [_cell(cell.metrics[k], n) for k in PAPER_TABLE_COLUMNS]
+        lines.append("| " + " | ".join([SCENARIO_LABELS.get(scenario, scenario), model_label(model), *values]) + " |")
+    if not any(cell is not None and model in BASELINE_MODELS for _, model, cell in rows):
+        lines += ["", NO_BASELINE]
+    if notes:
+        lines += ["", *notes]
+    comparisons = [
+        (scenario, paired_ratio(runs, scenario, metric=RATIO_METRIC), paired_ratio(runs, scenario, metric="mse"))
+        for scenario in scenarios
+    ]
     lines += [
         "",
-        "Paired ratio FFNN / PGNN of the average test MSE over the seeds both models finished (> 1: PGNN "
-        "better): geometric mean of the per-seed ratios [95 % percentile bootstrap CI, resampling seeds], "
-        "and the two-sided exact Wilcoxon signed-rank p of the per-seed log ratios. A comparison is "
-        f"resolved when the CI excludes 1 and p < {stats.ALPHA:g} (which needs at least 6 seeds).",
+        "Paired ratio FFNN / PGNN of nMSE over the seeds both models finished (> 1: PGNN better): geometric "
+        "mean of the per-seed ratios [95 % percentile bootstrap CI, resampling seeds], and the two-sided exact "
+        "Wilcoxon signed-rank p of the per-seed log ratios. A comparison is resolved when the CI excludes 1 and "
+        f"p < {stats.ALPHA:g} (which needs at least 6 seeds). The same ratio of the paper's standardised MSE "
+        "stands beside the paper's ratio, for comparison only (no verdict is drawn from it).",
         "",
-        "| Environment | ours | seeds | Wilcoxon p | verdict | paper |",
-        "|---|---|---|---|---|---|",
+        "| Environment | ours (nMSE) | seeds | Wilcoxon p | verdict | ours (paper's standardisation) | paper |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for scenario, ratio in comparisons:
+    for scenario, ratio, standardised in comparisons:
         ffnn, pgnn = paper.get((scenario, "ffnn")), paper.get((scenario, "pgnn"))
         paper_ratio = f"{ffnn / pgnn:.2f}" if ffnn and pgnn else "—"
         p_text = f"{ratio.p_value:.3g}" if ratio.p_value is not None else "—"
         lines.append(
             f"| {SCENARIO_LABELS.get(scenario, scenario)} | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | "
-            f"{ratio.n} | {p_text} | {stats.verdict(ratio)} | {paper_ratio} |"
+            f"{ratio.n} | {p_text} | {_verdict(ratio, standardised)} | "
+            f"{stats.format_estimate(standardised.ratio, standardised.ci, 3)} | {paper_ratio} |"
         )
     lines += ["", "In words:", ""]
-    lines += [
-        f"- {SCENARIO_LABELS.get(scenario, scenario)}: {stats.describe(ratio)}" for scenario, ratio in comparisons
-    ]
+    for scenario, ratio, standardised in comparisons:
+        label = SCENARIO_LABELS.get(scenario, scenario)
+        if _no_nmse(ratio, standardised):
+            lines.append(f"- {label}: {NO_NMSE} (written before nMSE was recorded): no verdict")
+        else:
+            lines.append(f"- {label}, nMSE: {stats.describe(ratio)}")
     return [*lines, ""]
+
+
+def _no_nmse(ratio: stats.PairedRatio, standardised: stats.PairedRatio) -> bool:
+    """Paired seeds on the standardised MSE but none on nMSE: older results, not a missing model."""
+    return ratio.n == 0 and standardised.n > 0
+
+
+def _verdict(ratio: stats.PairedRatio, standardised: stats.PairedRatio) -> str:
+    return NO_NMSE if _no_nmse(ratio, standardised) else stats.verdict(ratio)
+
+
+def _scale_paragraph(runs: list[Run]) -> list[str]:
+    """Why Table 2's standardised MSEs are not comparable across environments, with these runs' scale factors.
+
+    The factor of a scenario is the geometric mean over its runs of standardised MSE / nMSE: about the
+    test environment's q̈ variance in units of the training environment's, weighted by where the errors fall.
+    """
+    text = (
+        "Reading Table 2: the paper's standardised MSE divides each joint's error by the variance of q̈ in the "
+        "*training* environment (the statistics the model standardises with), so in a transfer scenario it "
+        "measures errors on the test environment in the training environment's scale: for the same relative "
+        "error, a test environment whose q̈ varies more scores higher. It is not comparable across environments "
+        "(between Table 2's rows, or with Table 1). nMSE divides by the variance of the test set's own q̈, so it "
+        "is in the test environment's scale whichever environment the model trained on: 1 is the score of always "
+        "predicting the test mean, below 1 is better than that."
+    )
+    transfer = [(s, *_scale_factor(runs, s)) for s in TABLE2_SCENARIOS if any(r.scenario == s for r in runs)]
+    with_factor = [(s, factor, n) for s, factor, n in transfer if factor is not None]
+    if with_factor:
+        parts = [
+            f"about {stats.format_number(factor, 2)} for {SCENARIO_LABELS.get(s, s)} ({n} runs{_envs(runs, s)})"
+            for s, factor, n in with_factor
+        ]
+        text += (
+            f" In these runs standardised MSE / nMSE (a geometric mean over a scenario's runs) is {_join(parts)}: "
+            "roughly the test environment's q̈ variance in units of the training environment's"
+        )
+        within = [f for f, _ in (_scale_factor(runs, s) for s in TABLE1_SCENARIOS) if f is not None]
+        if within:
+            low, high = (stats.format_number(v, 2) for v in (min(within), max(within)))
+            span = low if low == high else f"{low} to {high}"
+            text += f", against {span} in Table 1, where the test environments are the training ones"
+        text += "."
+    elif transfer:
+        text += (
+            " These results have no nMSE (written before it was recorded), so Table 2 can be read only in "
+            "the training environment's scale: re-run them to compare environments."
+        )
+    return [text]
+
+
+def _scale_factor(runs: list[Run], scenario: str) -> tuple[float | None, int]:
+    """Geometric mean over ``scenario``'s runs of standardised MSE / nMSE (None without both), and how many."""
+    logs = [
+        math.log(test["mse"]) - math.log(test["nmse"])
+        for test in (r.results["test"] for r in runs if r.scenario == scenario)
+        if _positive(test.get("mse")) and _positive(test.get("nmse"))
+    ]
+    return (math.exp(statistics.fmean(logs)), len(logs)) if logs else (None, 0)
+
+
+def _envs(runs: list[Run], scenario: str) -> str:
+    """The scenario's environments, "; trained on a, tested on b", from the first run that names them (else "")."""
+    for run in runs:
+        train, test = run.results.get("train_envs"), run.results.get("test_envs")
+        if run.scenario == scenario and train and test:
+            return f"; trained on {', '.join(f'`{e}`' for e in train)}, tested on {', '.join(f'`{e}`' for e in test)}"
+    return ""
+
+
+def _join(parts: list[str]) -> str:
+    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
+
+
+def _positive(value) -> bool:
+    return isinstance(value, int | float) and value > 0
 
 
 def _cell(stat: Stat, n_row: int) -> str:
@@ -234,37 +397,32 @@ def _seeds_asked(sweep: Sweep, scenarios, regime: str) -> dict[tuple[str, str], 
     return asked
 
 
-def _ablation(cells: list[Cell], suffix: str = "") -> list[str]:
-    scenarios = ablated_scenarios(cells)
-    if not scenarios:
+def _ablation(rows: list[tuple[str, float | None, Cell]], suffix: str = "") -> list[str]:
+    if not rows:
         return []
+    columns = [METRICS["nmse"], METRICS["mse"], "seeds", *(METRICS[k] for k in ABLATION_COLUMNS)]
     lines = [
         f"## λ-schedule ablation{suffix}",
         "",
         CELL_NOTE,
         "",
-        "| Environment | schedule | λ | ours | seeds | " + " | ".join(METRICS[k] for k in ABLATION_COLUMNS) + " |",
-        "|---|---|---|---|---|" + "---|" * len(ABLATION_COLUMNS),
+        "| Environment | schedule | λ | " + " | ".join(columns) + " |",
+        "|---|---|---|" + "---|" * len(columns),
     ]
-    for scenario in scenarios:
-        pgnn = sorted(
-            (c for c in cells if c.model == "pgnn" and c.scenario == scenario),
-            key=lambda c: schedule_magnitude(c.schedule),
+    for scenario, magnitude, cell in rows:
+        m = cell.metrics
+        n = m["mse"].n
+        if magnitude is None:
+            schedule = "FFNN (no penalty)" if cell.model == "ffnn" else model_label(cell.model)
+        else:
+            schedule = f"`{cell.schedule}`"
+        lam = "—" if magnitude is None else f"{magnitude:g}"
+        lines.append(
+            f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | {_cell(m['nmse'], n)} | "
+            f"{_cell(m['mse'], n)} | {n} | " + " | ".join(_cell(m[k], n) for k in ABLATION_COLUMNS) + " |"
         )
-        rows = [(None, main_cell(cells, scenario, "ffnn"))]  # the baseline, when a sweep has it
-        rows += [(schedule_magnitude(c.schedule)[1], c) for c in pgnn]
-        for magnitude, cell in rows:
-            if cell is None:
-                continue
-            m = cell.metrics
-            n = m["mse"].n
-            schedule = "FFNN (no penalty)" if magnitude is None else f"`{cell.schedule}`"
-            lam = "—" if magnitude is None else f"{magnitude:g}"
-            lines.append(
-                f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | {_cell(m['mse'], n)} | {n} | "
-                + " | ".join(_cell(m[k], n) for k in ABLATION_COLUMNS)
-                + " |"
-            )
+    if not any(cell.model in BASELINE_MODELS for _, _, cell in rows):
+        lines += ["", NO_BASELINE]
     return [*lines, ""]
 
 
@@ -272,15 +430,16 @@ def _cell_table(cells: list[Cell]) -> list[str]:
     lines = [
         CELL_NOTE,
         "",
-        "| scenario | model | schedule | ours | seeds | "
+        f"| scenario | model | schedule | {METRICS['nmse']} | {METRICS['mse']} | seeds | "
         + " | ".join(METRICS[k] for k in OTHER_RUNS_COLUMNS)
         + " | regime |",
-        "|---|---|---|---|---|" + "---|" * len(OTHER_RUNS_COLUMNS) + "---|",
+        "|---|---|---|---|---|---|" + "---|" * len(OTHER_RUNS_COLUMNS) + "---|",
     ]
     for c in cells:
         n = c.metrics["mse"].n
         lines.append(
-            f"| {c.scenario} | {c.model} | `{c.schedule}` | {_cell(c.metrics['mse'], n)} | {n} | "
+            f"| {c.scenario} | {c.model} | `{c.schedule}` | {_cell(c.metrics['nmse'], n)} | "
+            f"{_cell(c.metrics['mse'], n)} | {n} | "
             + " | ".join(_cell(c.metrics[k], n) for k in OTHER_RUNS_COLUMNS)
             + f" | `{c.regime}` |"
         )

@@ -9,7 +9,7 @@ from collections import defaultdict
 from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import NO_REGIME, Run
 
-# Average test MSE (standardised units) from the paper, (scenario, model) -> value.
+# Average test MSE from the paper (standardised with the training environment's statistics), (scenario, model) -> value.
 PAPER_TABLE1 = {
     ("flat", "ffnn"): 1.744,
     ("flat", "pgnn"): 0.221,
@@ -37,16 +37,47 @@ SCENARIO_LABELS = {
 # added here is aggregated for every cell; runs whose results.json lack it count as missing values
 # (the cell shows "—", or its smaller n). The tables below pick their columns from these keys.
 METRICS = {
-    "mse": "average test MSE",
+    "nmse": "nMSE",
+    "mse_phys": "MSE phys (rad²/s⁴)",
+    "mse": "MSE (paper's standardisation)",
     "mse_contact": "MSE contact",
     "mse_free": "MSE free",
     "violation_rate": "violation rate",
     "violation_rate_true": "violation rate (truth)",
     "violation_mean": "mean violation",
 }
-PAPER_TABLE_COLUMNS = ("mse_contact", "mse_free", "violation_rate", "violation_rate_true")  # after "ours" (mse)
+# Tables 1 and 2: nMSE and the physical MSE lead; the paper's standardised MSE ("mse") sits beside the
+# paper's value (the paper's numbers are standardised MSEs), then the seeds and these columns.
+LEADING_COLUMNS = ("nmse", "mse_phys")
+PAPER_TABLE_COLUMNS = ("mse_contact", "mse_free", "violation_rate", "violation_rate_true")  # after seeds
 ABLATION_COLUMNS = ("violation_rate", "mse_contact", "mse_free")
 OTHER_RUNS_COLUMNS = ("violation_rate",)
+RATIO_METRIC = "nmse"  # the paired FFNN / PGNN comparison and its verdict
+
+# Reference predictors (``model=`` of results.json), shown beside FFNN and PGNN under their own names.
+BASELINE_MODELS = ("constant", "linear", "rigid_body")
+PAPER_MODELS = ("ffnn", "pgnn")
+# Row order within an environment; any other model (a penalty variant, a new model) follows alphabetically.
+MODEL_ORDER = (*BASELINE_MODELS, *PAPER_MODELS)
+
+
+def model_sort_key(model: str) -> tuple[int, str]:
+    """Sort key of a model name: :data:`MODEL_ORDER` first, in that order, then the rest alphabetically."""
+    return (MODEL_ORDER.index(model) if model in MODEL_ORDER else len(MODEL_ORDER), model)
+
+
+def model_label(model: str) -> str:
+    """``FFNN``, ``PGNN (second-order)``, ``linear (baseline)``, or any other model name as it is."""
+    head, space, rest = model.partition(" ")
+    if head in PAPER_MODELS:
+        return head.upper() + space + rest
+    return f"{model} (baseline)" if model in BASELINE_MODELS else model
+
+
+def table_models(cells: list[Cell], scenarios) -> list[str]:
+    """The models of a table's rows: FFNN and PGNN always (the paper's), every other model run in ``scenarios``."""
+    found = {c.model for c in cells if c.scenario in scenarios} | set(PAPER_MODELS)
+    return sorted(found, key=model_sort_key)
 
 
 @dataclasses.dataclass(frozen=True)
