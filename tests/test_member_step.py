@@ -137,34 +137,46 @@ def test_each_member_trains_as_its_own_network_with_torch_adam(compile_step):
         assert metrics[k]["train/loss"] == pytest.approx(total / rows, rel=1e-5)
 
 
+def _reference_steps(net, optimiser, rows, variant) -> None:
+    for start in range(0, rows["x"].shape[0], B):
+        loss = _reference_loss(net, {k: v[start : start + B] for k, v in rows.items()}, variant)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+
 @needs_compiler
-def test_a_stopped_member_no_longer_changes_and_lambda_changes_need_no_recompilation():
-    variants = VARIANTS[1:3]
-    group, nets = _group(variants, compile_step=True)
-    optimiser = torch.optim.Adam(nets[0].parameters(), lr=1e-3)
-    data = [_rows(4 * B, seed=7 + k) for k in range(2)]
+def test_stopped_members_no_longer_change_and_lambda_changes_need_no_recompilation():
+    group, nets = _group(VARIANTS, compile_step=True)
+    optimisers = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in nets]
+    data = [_rows(4 * B, seed=7 + k) for k in range(len(VARIANTS))]
     block = {key: torch.stack([d[key] for d in data]) for key in data[0]}
+    group.on_train_epoch_start()
     group.training_step(block, 0)
-    for start in range(0, 4 * B, B):
-        loss = _reference_loss(nets[0], {k: v[start : start + B] for k, v in data[0].items()}, variants[0])
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    for net, optimiser, rows, variant in zip(nets, optimisers, data, VARIANTS, strict=True):
+        _reference_steps(net, optimiser, rows, variant)
     frozen = {k: v.clone() for k, v in group.state_dict().items() if not k.startswith("normaliser")}
-    group.active.copy_(torch.tensor([True, False]))  # member 1 stopped early
-    group.set_lambdas([80.0, 1.0])
-    first = group.step.compile_seconds
-    with torch.compiler.set_stance("fail_on_recompile"):  # a new λ or a stopped member must not trace again
-        group.training_step(block, 1)
+    stopped = [1, 3, 4]
+    group.active.copy_(torch.tensor([k not in stopped for k in range(len(VARIANTS))]))
+    group.on_train_epoch_start()  # the next epoch steps the 2 active members only (a graph of 2)
+    assert group._compact.tolist() == [0, 2]
+    lambdas = ([70.0, 0.0, 30.0, 1.0, 1.0], [90.0, 0.0, 10.0, 1.0, 1.0])
+    for n, values in enumerate(lambdas):
+        group.set_lambdas(values)
+        if n == 0:
+            group.training_step(block, 1)
+            first = group.step.compile_seconds
+        else:
+            with torch.compiler.set_stance("fail_on_recompile"):  # a new λ must not trace again
+                group.training_step(block, 2)
+        for k in (0, 2):
+            _reference_steps(nets[k], optimisers[k], data[k], (*VARIANTS[k][:3], values[k]))
     assert group.step.compile_seconds == first
-    for start in range(0, 4 * B, B):
-        loss = _reference_loss(nets[0], {k: v[start : start + B] for k, v in data[0].items()}, (*variants[0][:3], 80.0))
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    _assert_member_is(group, 0, nets[0], optimiser)
-    for key, before in frozen.items():  # parameters, Adam moments, step count: all of member 1 exactly
-        assert torch.equal(group.state_dict()[key][1], before[1]), key
+    for k in (0, 2):
+        _assert_member_is(group, k, nets[k], optimisers[k])
+    for key, before in frozen.items():  # parameters, Adam moments, step count of the stopped: exactly kept
+        for k in stopped:
+            assert torch.equal(group.state_dict()[key][k], before[k]), (key, k)
         assert not torch.equal(group.state_dict()[key][0], before[0]), key
 
 

@@ -132,6 +132,7 @@ class MemberGroup(L.LightningModule):
         self._lambda_values: list[float] | None = None
         self._hyper: Tensor | None = None
         self._sums: dict[str, Tensor] = {}
+        self._compact: Tensor | None = None
         self._bad_step: Tensor | None = None
         self._epoch_steps = 0
         self._train_rows = 0
@@ -196,17 +197,42 @@ class MemberGroup(L.LightningModule):
         self._train_rows = 0
         self._epoch_steps = 0
         self._bad_step = None
+        self._compact = self._compaction()
+
+    def _compaction(self) -> Tensor | None:
+        """The members this epoch steps: the active ones, padded with stopped ones to a power of two.
+
+        Once members have stopped, stepping only the active ones saves their share of the work; the
+        power of two bounds the graphs compiled over a group's life (K, then 2^j for j < log2 K).
+        None: step all K (nothing to save). The padding members are inactive: they do not change.
+        """
+        active = self.active.tolist()
+        n = sum(active)
+        size = 1 << max(n - 1, 0).bit_length()  # the smallest power of two >= n
+        if n == 0 or size >= self.k:
+            return None
+        chosen = [k for k in range(self.k) if active[k]] + [k for k in range(self.k) if not active[k]][: size - n]
+        return torch.tensor(chosen, device=self.active.device)
 
     def training_step(self, block: dict[str, Tensor], block_idx: int) -> None:
         """Optimiser steps on consecutive ``batch_size`` slices of ``block`` (``(K, rows, ...)``, one block per member).
 
         A block holds several minibatches so that Lightning's per-step bookkeeping runs once per
         block; the sequence of minibatches and updates is the same as feeding them one by one.
+        Only this epoch's ``_compaction`` of the members is stepped (all of them until some stop).
         """
         settings = self.member_settings()
         params = [getattr(self.net, name) for name in self._names]
         exp_avgs = [getattr(self, f"exp_avg_{name}") for name in self._names]
         exp_avg_sqs = [getattr(self, f"exp_avg_sq_{name}") for name in self._names]
+        steps = self.adam_step
+        chosen = self._compact
+        if chosen is not None:  # copies of the chosen members' slices, written back after the block
+            block = {k: v.index_select(0, chosen) for k, v in block.items()}
+            settings = {k: v.index_select(0, chosen) for k, v in settings.items()}
+            full = (params, exp_avgs, exp_avg_sqs, [steps])
+            params, exp_avgs, exp_avg_sqs = ([t.detach().index_select(0, chosen) for t in ts] for ts in full[:3])
+            steps = steps.index_select(0, chosen)
         hyper = self._hyper_tensor()
         y_mean, y_std = self.normaliser.y_mean, self.normaliser.y_std
         rows = block["x"].shape[1]
@@ -215,17 +241,26 @@ class MemberGroup(L.LightningModule):
         for start in range(0, rows, self.batch_size):
             batch = {k: v[:, start : start + self.batch_size].contiguous() for k, v in block.items()}
             n = batch["x"].shape[1]
-            args = (self.net, self._names, params, exp_avgs, exp_avg_sqs, self.adam_step, hyper, batch, settings)
+            args = (self.net, self._names, params, exp_avgs, exp_avg_sqs, steps, hyper, batch, settings)
             terms = self.step(*args, y_mean, y_std, self.variants, rows=n)
             for key in TERMS:
                 collected[key].append(terms[key])
             sizes.append(n)
+        stacked = {key: torch.stack(values) for key, values in collected.items()}  # (steps, K or chosen)
+        active = settings["active"]
+        if chosen is not None:
+            with torch.no_grad():
+                for targets, sources in zip(full, (params, exp_avgs, exp_avg_sqs, [steps]), strict=True):
+                    for target, source in zip(targets, sources, strict=True):
+                        target.index_copy_(0, chosen, source)
+            for key, values in stacked.items():
+                stacked[key] = values.new_zeros(values.shape[0], self.k).index_copy_(1, chosen, values)
+            active = self.active
         weights = torch.tensor(sizes, dtype=block["x"].dtype, device=block["x"].device).unsqueeze(1)
-        stacked = {key: torch.stack(values) for key, values in collected.items()}  # (steps, K)
         for key, values in stacked.items():
             self._add(f"train/{key}", (values * weights).sum(0))
         self._train_rows += rows
-        self._flag_non_finite(stacked["loss"], settings["active"])
+        self._flag_non_finite(stacked["loss"], active)
         self._epoch_steps += len(sizes)
 
     def _hyper_tensor(self) -> Tensor:
