@@ -445,9 +445,6 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
     loggers = [
         [hydra.utils.instantiate(c) for c in (m.cfg.get("logger") or {}).values() if c is not None] for m in members
     ]
-    for logger_list, spec in zip(loggers, specs, strict=True):
-        for logger in logger_list:
-            logger.log_hyperparams({k: v for k, v in spec.hparams.items() if k != "net_cfg"})
     stopping, checkpointing = _member_rules(cfg)
     io = [MemberIO(_checkpoint_dir(m), own, str(m.out_dir)) for m, own in zip(members, loggers, strict=True)]
     members_cb = Members(io=io, stopping=stopping, checkpointing=checkpointing)
@@ -500,8 +497,17 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
         test = dict(module.test_metrics[k])
         test["per_env"] = {env_names[i]: metrics for i, metrics in test.get("per_env", {}).items()}
         scalars = {f"test/{key}": v for key, v in test.items() if isinstance(v, float) and math.isfinite(v)}
+        hparam_metrics = {
+            "hparams/best_val_mse": record.checkpoint_score,
+            "hparams/test_mse": test["mse"],
+            "hparams/test_nmse": test["nmse"],
+            "hparams/test_violation_rate": test["violation_rate"],
+        }
+        hparam_metrics = {key: v for key, v in hparam_metrics.items() if v is not None and math.isfinite(v)}
         for logger in loggers[k]:
             logger.log_metrics(scalars, step=trainer.current_epoch)
+            if hasattr(logger, "log_hyperparams"):  # TensorBoard's HPARAMS tab compares a sweep's runs
+                logger.log_hyperparams(hyperparameters(m.cfg), metrics=hparam_metrics)
             logger.finalize("success")
         trained = {
             "epochs_run": record.epochs_run,
@@ -528,6 +534,21 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
         results = _write_results(m, datamodule, test, trained, t_start)
         outcomes.append(results)
     return outcomes, {"trainer": trainer, "module": module, "datamodule": datamodule}
+
+
+def hyperparameters(cfg: DictConfig) -> dict[str, Any]:
+    """What distinguishes a run in a sweep, flat (TensorBoard's HPARAMS tab): scenario, regime, model, λ, seed, ..."""
+    return {
+        "scenario": cfg.scenario.name,
+        "regime": cfg.regime.regime,
+        "model": cfg.model.name,
+        "lambda_schedule": cfg.lambda_schedule.name if cfg.model.use_penalty else "none",
+        "lambda_imp": float(cfg.lambda_imp) if cfg.model.use_penalty else 0.0,
+        "penalty": cfg.model.loss.penalty if cfg.model.use_penalty else "none",
+        "second_order": bool(cfg.model.loss.second_order) if cfg.model.use_penalty else False,
+        "seed": -1 if cfg.seed is None else int(cfg.seed),
+        "split_seed": int(cfg.data.split_seed),
+    }
 
 
 def _write_results(m: _Member, datamodule: ContactDataModule, test: dict, trained: dict, t_start: float) -> dict:

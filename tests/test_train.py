@@ -203,3 +203,25 @@ def test_early_stopping_ends_the_run_and_is_reported(tmp_path, data_dir):
     )
     assert results["stopped_early"] is True
     assert results["best_epoch"] == 0 and results["epochs_run"] == 3
+
+
+def test_tensorboard_hparams_hold_the_runs_settings_and_final_metrics(pgnn_run):
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    out, results, _ = pgnn_run
+    hparams, scalars = {}, {}
+    for event_file in (out / "tensorboard").glob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(event_file))
+        acc.Reload()
+        for content in acc.PluginTagToContent("hparams").values():
+            data = plugin_data_pb2.HParamsPluginData.FromString(content)
+            if data.HasField("session_start_info"):
+                hparams.update({k: v for k, v in data.session_start_info.hparams.items()})
+        for tag in acc.Tags()["scalars"]:
+            scalars[tag] = acc.Scalars(tag)[-1].value
+    assert hparams["scenario"].string_value == "flat" and hparams["model"].string_value == "pgnn"
+    assert hparams["lambda_schedule"].string_value == "constant" and hparams["lambda_imp"].number_value == 50.0
+    assert hparams["seed"].number_value == 0 and hparams["regime"].string_value == "smooth"
+    assert scalars["hparams/test_mse"] == pytest.approx(results["test"]["mse"], rel=1e-6)
+    assert scalars["hparams/test_nmse"] == pytest.approx(results["test"]["nmse"], rel=1e-6)
+    assert scalars["hparams/best_val_mse"] == pytest.approx(results["best_val_mse"], rel=1e-6)
