@@ -80,3 +80,32 @@ def test_violation_sums():
 def test_unknown_penalty_kind():
     with pytest.raises(ValueError, match="squared_hinge"):
         losses.impenetrability(**_batch(), penalty="l2")
+
+
+def test_the_training_loss_penalises_de_standardised_predictions_and_its_gradient_flows_through_the_normaliser():
+    """loss_terms on a standardised prediction z: q̈ = z·σ + μ, L_IMP = relu(-uᵀJ_c q̈) on the violating sample.
+
+    By hand: d(λ L_IMP)/dz_j = -λ/2 · (J_cᵀu)_j · σ_j on the violating in-contact sample (2 in contact),
+    0 on the others; d(MSE)/dz = 2 (z - y) / (B n).
+    """
+    from pgnn.modules.member_step import Variants, loss_terms
+
+    b = _batch()
+    sigma = torch.tensor([1.0, 2.0, 4.0, 1.0, 1.0, 1.0, 1.0])
+    mu = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    z = ((b["qdd"] - mu) / sigma).unsqueeze(0).requires_grad_(True)  # (K=1, B=3, n=7)
+    y = torch.zeros(1, 3, 7)
+    batch = {"y": y, **{k: b[k].unsqueeze(0) for k in ("u", "jc", "phi", "jdot_qd")}}
+    lam = 10.0
+    members = {
+        "lambda_imp": torch.tensor([lam]),
+        "use_penalty": torch.tensor([True]),
+        "squared_hinge": torch.tensor([False]),
+        "second_order": torch.tensor([False]),
+    }
+    terms = loss_terms(z, batch, members, mu, sigma, Variants(penalty=True, squared_hinge=False, second_order=False))
+    assert float(terms["l_imp"][0]) == pytest.approx(1.5)  # (0 + 3) / 2 in physical units, m/s²
+    terms["loss"].sum().backward()
+    expected = 2 * z.detach() / z.numel()
+    expected[0, 2, 2] += -lam / 2 * 1.0 * sigma[2]  # J_cᵀu = e_2 for the violating sample 2
+    torch.testing.assert_close(z.grad, expected)
