@@ -1,6 +1,7 @@
 # python -m pgnn.train [scenario=flat|incline|all|flat_to_incline|incline_to_flat]
 #                      [regime=smooth|friction|fast|noisy]
-#                      [model=pgnn|ffnn] [lambda_schedule=constant|warm|cold] [seed=N] [-m ...]
+#                      [model=pgnn|ffnn] [lambda_schedule=constant|warm|cold] [seed=N]
+#                      [protocol=paper|budget] [data.split_seed=FOLD] [-m ...]
 defaults:
   - scenario: flat
   - regime: smooth         # merged onto every scenario env; scenario.envs.<env>.* overrides win over it
@@ -9,6 +10,8 @@ defaults:
   - data: default
   - trainer: default
   - callbacks: default
+  - protocol: paper        # when training stops: paper (early stopping, patience 20) | budget (fixed
+                           # epochs); sets trainer.max_epochs and callbacks.early_stopping, so it comes after them
   - logger: tensorboard
   - paths: default
   - hydra: default

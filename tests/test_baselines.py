@@ -134,11 +134,11 @@ def test_baselines_are_scored_as_networks_are_in_each_test_envs_scene(dm, monkey
     metrics = baselines.score_test_outputs(out)
     assert set(metrics) == {*score_predictions(out, second_order=False), "per_env"}
     assert list(metrics["per_env"]) == [dm.env_names.index("incline_horizontal")]
-    assert metrics["per_env"][1]["nmse"] == metrics["nmse"] and metrics["n_samples"] == 100
+    assert metrics["per_env"][1]["nmse"] == metrics["nmse"] and metrics["n_samples"] == 1000  # every trajectory
 
     test = _raw(dm, "incline_horizontal", "test")
     free = test["phi"] == 0
-    assert 0 < free.sum() < 100
+    assert 0 < free.sum() < 1000
     raw = rigid_body_qdd(build_scene(dm.envs["incline_horizontal"]), q=test["q"], qd=test["qd"], tau=test["tau"])
     np.testing.assert_allclose(out["qdd_pred"].numpy(), raw, rtol=1e-6, atol=1e-5)  # float32 of the same rows
     assert np.abs(raw - test["qdd_true"])[free].max() < 1e-9

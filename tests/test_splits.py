@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize
+from omegaconf import OmegaConf
 
 import pgnn.data.datamodule as dm_mod
 from pgnn.data.datamodule import ContactDataModule, TensorBatches
 from pgnn.data.dataset import Dataset
-from pgnn.data.splits import split_trajectories
+from pgnn.data.splits import split_trajectories, transfer_split
 from pgnn.errors import ConfigError
 from pgnn.train import build_datamodule
 
@@ -42,6 +43,48 @@ def test_test_only_env_needs_only_test():
     assert len(s.test) == 1
 
 
+def test_fold_zero_is_the_first_slice_of_the_seed_zero_permutation():
+    # the test set of data.split_seed=0 (every run so far) is what it was before folds
+    expected = np.sort(np.random.default_rng([0, 0]).permutation(60)[:6])
+    assert np.array_equal(split_trajectories(60, seed=0).test, expected)
+
+
+def _assert_partition(s, n):
+    parts = [set(s.train.tolist()), set(s.val.tolist()), set(s.test.tolist())]
+    assert sum(len(p) for p in parts) == n and set().union(*parts) == set(range(n))
+    assert all(parts)
+
+
+@pytest.mark.parametrize("n", [60, 25, 7])
+def test_folds_have_different_disjoint_test_sets_and_each_split_partitions(n):
+    folds = [split_trajectories(n, seed=k, need=("train", "val", "test")) for k in range(5)]
+    n_folds = n // len(folds[0].test)
+    for s in folds:
+        _assert_partition(s, n)
+        assert len(s.test) == len(folds[0].test)
+    tests = [frozenset(s.test.tolist()) for s in folds]
+    assert len(set(tests)) == 5  # every fold a different test set
+    if n_folds >= 5:  # disjoint as long as the permutation has 5 slices (n = 60: 10 folds of 6)
+        assert all(not (a & b) for i, a in enumerate(tests) for b in tests[i + 1 :])
+    # a full round of folds tests every trajectory at most once; the next round draws a new permutation
+    first_round = [split_trajectories(n, seed=k).test for k in range(n_folds)]
+    assert len(np.concatenate(first_round)) == len(np.unique(np.concatenate(first_round)))
+    assert not np.array_equal(split_trajectories(n, seed=n_folds).test, folds[0].test)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True])
+def test_bad_split_seed_is_a_config_error(seed):
+    with pytest.raises(ConfigError, match=r"data\.split_seed"):
+        split_trajectories(60, seed=seed)
+
+
+def test_transfer_split_tests_every_trajectory():
+    s = transfer_split(7, name="env x")
+    assert np.array_equal(s.test, np.arange(7)) and len(s.train) == len(s.val) == 0
+    with pytest.raises(ConfigError, match="env x: n_trajectories = 0"):
+        transfer_split(0, name="env x")
+
+
 def _compose(*overrides):
     with initialize(version_base="1.3", config_path="../conf"):
         return compose("train", overrides=list(overrides))
@@ -55,10 +98,18 @@ def test_same_test_trajectories_across_seeds_and_scenarios():
     incline = build_datamodule(_compose("scenario=incline"))
     flat_to_incline = build_datamodule(_compose("scenario=flat_to_incline"))
     ref = flat.splits["flat_horizontal"].test
-    for other in (flat_seed2, everything, incline_to_flat):
+    for other in (flat_seed2, everything):
         assert np.array_equal(other.splits["flat_horizontal"].test, ref)
-    assert np.array_equal(flat_to_incline.splits["incline_horizontal"].test, incline.splits["incline_horizontal"].test)
+    # an env the scenario does not train on is tested on every trajectory
+    assert np.array_equal(incline_to_flat.splits["flat_horizontal"].test, np.arange(60))
+    assert np.array_equal(flat_to_incline.splits["incline_horizontal"].test, np.arange(60))
     assert incline_to_flat.train_envs == ["incline_horizontal"] and incline_to_flat.test_envs == ["flat_horizontal"]
+    # a trained-on env keeps its split in a transfer scenario: the same training data as on its own
+    for part in ("train", "val", "test"):
+        assert np.array_equal(
+            getattr(flat_to_incline.splits["flat_horizontal"], part), getattr(flat.splits["flat_horizontal"], part)
+        )
+    assert not np.array_equal(incline.splits["incline_horizontal"].test, np.arange(60))
 
 
 def _fake_dataset(n_traj=10, per_traj=5, offset=0.0):
@@ -126,3 +177,36 @@ def test_datamodule_rejects_bad_batch_size_and_unknown_env():
         ContactDataModule(envs=cfg.scenario.envs, train=["flat_horizontal"], test=["flat_horizontal"], batch_size=0)
     with pytest.raises(ConfigError, match=r"not in scenario\.envs"):
         ContactDataModule(envs=cfg.scenario.envs, train=["moon"], test=["flat_horizontal"])
+
+
+def test_folds_change_only_the_split_seed_and_the_test_trajectories():
+    base = OmegaConf.to_container(_compose("scenario=flat"))
+    tests = []
+    for fold in range(5):
+        cfg = _compose("scenario=flat", f"data.split_seed={fold}")
+        plain = OmegaConf.to_container(cfg)
+        assert plain["data"].pop("split_seed") == fold
+        assert plain == {**base, "data": {k: v for k, v in base["data"].items() if k != "split_seed"}}
+        split = build_datamodule(cfg).splits["flat_horizontal"]
+        _assert_partition(split, 60)
+        tests.append(frozenset(split.test.tolist()))
+    assert len(set(tests)) == 5 and all(not (a & b) for i, a in enumerate(tests) for b in tests[i + 1 :])
+
+
+def test_transfer_target_is_tested_on_all_its_trajectories(monkeypatch):
+    datasets = {"flat_horizontal": _fake_dataset(), "incline_horizontal": _fake_dataset(offset=1.0)}
+    monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: datasets[env_cfg.name])
+    tiny = [f"scenario.envs.{env}.n_trajectories=10" for env in datasets]
+    transfer = build_datamodule(_compose("scenario=flat_to_incline", *tiny))
+    own = build_datamodule(_compose("scenario=flat", tiny[0]))
+    transfer.setup()
+    own.setup()
+    assert np.array_equal(transfer.splits["incline_horizontal"].test, np.arange(10))
+    incline_id = transfer.env_names.index("incline_horizontal")
+    assert set(transfer.parts["test"]["traj"].tolist()) == {incline_id * 1_000_000 + t for t in range(10)}
+    assert transfer.parts["test"]["x"].shape[0] == 10 * 5  # every row of every incline trajectory
+    # the flat env trains on the same trajectories as in scenario=flat, and flat's own test part is unchanged
+    assert np.array_equal(transfer.splits["flat_horizontal"].train, own.splits["flat_horizontal"].train)
+    assert own.splits["flat_horizontal"].test.tolist() == split_trajectories(10).test.tolist()
+    assert set((own.parts["test"]["traj"] % 1_000_000).tolist()) == set(own.splits["flat_horizontal"].test.tolist())
+    torch.testing.assert_close(transfer.normaliser.x_mean, own.normaliser.x_mean)

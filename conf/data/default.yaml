@@ -2,6 +2,8 @@
 batch_size: 16           # training batch (paper)
 eval_batch_size: 8192    # validation/test batch; changes speed only
 steps_per_block: 64      # training minibatches per Lightning step (stepped one by one); speed only
-split_seed: 0            # data seed: fixes each env's test trajectories whatever the training seed
-test_fraction: 0.1       # of each env's trajectories held out for testing (paper)
+split_seed: 0            # data seed, a fold: fixes each env's test trajectories whatever the training seed;
+                         # folds 0..9 (at test_fraction 0.1) have disjoint test sets: -m data.split_seed=0,1,2,3,4
+test_fraction: 0.1       # of each trained-on env's trajectories held out for testing (paper); an env the
+                         # scenario only tests on (transfer target) is tested on all its trajectories
 val_fraction: 0.2        # of the remaining 90% used for validation (paper: 80:20)

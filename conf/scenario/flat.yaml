@@ -5,4 +5,4 @@ defaults:
 
 name: flat
 train: [flat_horizontal]   # trained and validated on (their non-test trajectories)
-test: [flat_horizontal]    # tested on (their test trajectories)
+test: [flat_horizontal]    # tested on (their held-out test trajectories; all of them if not in train)

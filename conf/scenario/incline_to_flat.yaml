@@ -1,4 +1,5 @@
-# Paper Table 2: train/validate on the 45 degree plane, test on the flat plane's test set.
+# Paper Table 2: train/validate on the 45 degree plane, test on every trajectory of the flat
+# plane (none is seen in training, so none is held back).
 defaults:
   - /env@envs.flat_horizontal: flat_horizontal
   - /env@envs.incline_horizontal: incline_horizontal

@@ -1,8 +1,17 @@
 """Trajectory-level train/validation/test splits (pure functions).
 
+Whole trajectories are held out, never parts of one: samples 10 ms apart along a trajectory are
+near duplicates, so a test sample whose neighbours were trained on would measure interpolation.
+
 The test trajectories of an environment depend only on its number of trajectories, the
 test fraction and the data seed, never on the training seed or on the scenario, so every
-run that tests on an environment sees the same test set.
+run that tests on an environment sees the same test set. The data seed is a fold: seeds
+``0 .. K-1`` (``K = n // n_test``, 10 at the paper's 10 %) take disjoint test sets, consecutive
+slices of one permutation of the trajectories; seeds ``K .. 2K-1`` repeat this on a second
+permutation, and so on. Seed 0 is the first slice of the first permutation.
+
+An environment that a scenario tests on but does not train on (a transfer target) is tested on
+all its trajectories: ``transfer_split``.
 """
 
 from __future__ import annotations
@@ -27,6 +36,12 @@ class Split:
     test: np.ndarray
 
 
+def _check_seed(seed: int) -> int:
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ConfigError(f"data.split_seed = {seed!r} is invalid: must be an integer >= 0 (a fold)")
+    return int(seed)
+
+
 def split_trajectories(
     n_trajectories: int,
     *,
@@ -38,23 +53,31 @@ def split_trajectories(
 ) -> Split:
     """Split trajectory indices ``0..n-1``: ``test_fraction`` to test, the rest ``1-val : val`` to train/val.
 
+    The test set is fold ``seed`` (see the module docstring): folds ``0 .. n // n_test - 1`` have
+    disjoint test sets. The validation draw also depends on ``seed``.
+
     Args:
         n_trajectories: Trajectories in the environment.
         test_fraction: Share of all trajectories held out for testing (paper: 0.1).
         val_fraction: Share of the remaining trajectories used for validation (paper: 0.2).
-        seed: Data seed (``data.split_seed``), independent of the training seed.
+        seed: Data seed, the fold (``data.split_seed``), independent of the training seed.
         name: Environment name, for error messages.
-        need: Parts that must not be empty (a test-only environment needs only ``test``).
+        need: Parts that must not be empty.
 
     Raises:
-        ConfigError: A needed part would be empty, or a fraction is outside [0, 1).
+        ConfigError: A needed part would be empty, a fraction is outside [0, 1), or the seed is
+            not an integer >= 0.
     """
     for key, value in (("data.test_fraction", test_fraction), ("data.val_fraction", val_fraction)):
         if not 0.0 <= value < 1.0:
             raise ConfigError(f"{key} = {value} is invalid: must be in [0, 1)")
+    seed = _check_seed(seed)
     n = int(n_trajectories)
     n_test = round(test_fraction * n)
-    test = np.random.default_rng([seed, _TEST_STREAM]).permutation(n)[:n_test]
+    n_folds = max(n // n_test, 1) if n_test else 1
+    permutation, fold = divmod(seed, n_folds)
+    order = np.random.default_rng([permutation, _TEST_STREAM]).permutation(n)
+    test = order[fold * n_test : (fold + 1) * n_test]
     rest = np.setdiff1d(np.arange(n), test)
     n_val = round(val_fraction * len(rest))
     val = np.random.default_rng([seed, _VAL_STREAM, n]).permutation(rest)[:n_val]
@@ -68,3 +91,20 @@ def split_trajectories(
                 f"every needed part (train, val for training envs; test for test envs) at least one trajectory"
             )
     return split
+
+
+def transfer_split(n_trajectories: int, *, name: str = "env") -> Split:
+    """Every trajectory to test, none to train or validate: an environment the scenario does not train on.
+
+    Args:
+        n_trajectories: Trajectories in the environment.
+        name: Environment name, for error messages.
+
+    Raises:
+        ConfigError: The environment has no trajectories.
+    """
+    n = int(n_trajectories)
+    if n < 1:
+        raise ConfigError(f"{name}: n_trajectories = {n} leaves an empty test set; allowed: at least 1")
+    empty = np.arange(0)
+    return Split(train=empty, val=empty.copy(), test=np.arange(n))

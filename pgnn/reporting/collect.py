@@ -1,4 +1,4 @@
-"""Finding a sweep's runs: every results.json, every job that started but left none, and what was expected."""
+"""Finding a sweep's runs (results.json, rollouts.json), every job that started but left none, what was expected."""
 
 from __future__ import annotations
 
@@ -14,16 +14,19 @@ from pgnn.errors import ConfigError
 
 RESULTS_FILE = "results.json"
 RESULTS_FORMAT_VERSION = 1  # the results.json format this report reads (pgnn.train writes it)
+ROLLOUTS_FILE = "rollouts.json"  # beside results.json: closed-loop rollouts of the run (python -m pgnn.rollouts)
+ROLLOUTS_FORMAT_VERSION = 1  # the rollouts.json format pgnn.rollouts writes and this report reads
 PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
 NO_REGIME = "—"  # the regime of a run whose results.json predates regimes
 
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """One finished job: its directory and its results.json."""
+    """One finished job: its directory, its results.json and its rollouts.json (None without a usable one)."""
 
     path: pathlib.Path
     results: dict
+    rollouts: dict | None = None
 
     @property
     def scenario(self) -> str:
@@ -119,6 +122,7 @@ class Sweep:
     expected_jobs: int | None  # from the sweeps' multirun.yaml, when every directory has one
     skipped: list[Skipped]  # results.json files that could not be used, with the reason
     repeats: list[Repeat] = dataclasses.field(default_factory=list)  # same setting and seed again: counted once
+    stale_rollouts: list[Skipped] = dataclasses.field(default_factory=list)  # rollouts.json not of this result
 
     @property
     def finished_jobs(self) -> int:
@@ -131,7 +135,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
     Raises:
         ConfigError: a directory does not exist or holds no results.json at all.
     """
-    runs, unfinished, skipped = [], [], []
+    runs, unfinished, skipped, stale = [], [], [], []
     expected: list[int | None] = []
     for root in directories:
         if not root.is_dir():
@@ -148,9 +152,13 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
                     )
                 if results.get("status") != "ok" or "test" not in results:
                     raise ValueError(f"status {results.get('status')!r}")
-                runs.append(Run(path=path.parent, results=results))
             except (ValueError, KeyError, TypeError) as err:
                 skipped.append(Skipped(path, str(err)))
+                continue
+            rollouts, problem = read_rollouts(path.parent, results)
+            if problem is not None:
+                stale.append(Skipped(path.parent / ROLLOUTS_FILE, problem))
+            runs.append(Run(path=path.parent, results=results, rollouts=rollouts))
         finished = {r.path for r in runs}
         unfinished += [
             Unfinished.from_job_dir(cfg.parent.parent)
@@ -167,13 +175,44 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
         )
     total = None if any(e is None for e in expected) else sum(expected)
     unique, repeats = _drop_repeats(runs)
-    return Sweep(runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats)
+    return Sweep(
+        runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats, stale_rollouts=stale
+    )
+
+
+def read_rollouts(run_dir: pathlib.Path, results: dict) -> tuple[dict | None, str | None]:
+    """The run's rollouts.json when it belongs to this results.json, and why not when there is one that does not.
+
+    It belongs when it was written for the same checkpoint and config hash (a job re-run into the same
+    directory leaves the rollouts of its earlier result behind) in the format this report reads.
+
+    Returns:
+        (rollouts, None), (None, None) without a rollouts.json, or (None, the reason it is not used).
+    """
+    path = run_dir / ROLLOUTS_FILE
+    if not path.is_file():
+        return None, None
+    try:
+        rollouts = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        return None, f"unreadable ({err})"
+    if not isinstance(rollouts, dict) or rollouts.get("format_version") != ROLLOUTS_FORMAT_VERSION:
+        version = rollouts.get("format_version") if isinstance(rollouts, dict) else None
+        return None, f"rollouts format {version!r}; this pgnn reads {ROLLOUTS_FORMAT_VERSION}"
+    if not isinstance(rollouts.get("mean"), dict):
+        return None, "no mean metrics"
+    if rollouts.get("checkpoint") != (results.get("checkpoint") or "") or rollouts.get("config_hash") != results.get(
+        "config_hash"
+    ):
+        return None, "written for an earlier result in this directory (another checkpoint or config)"
+    return rollouts, None
 
 
 # What makes two runs the same experiment, with the λ schedule (not where they wrote, nor which sweep ran them).
 _SETTING_KEYS = (
     "scenario",
     "regime",
+    "protocol",
     "model",
     "penalty",
     "seed",
