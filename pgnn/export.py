@@ -68,6 +68,11 @@ def export(checkpoint: str | os.PathLike, *, fmt: str, out: str | os.PathLike | 
     checkpoint = pathlib.Path(checkpoint)
     out = pathlib.Path(out) if out is not None else checkpoint.with_suffix(FORMATS[fmt])
     module = DynamicsModule.load(str(checkpoint))
+    if module.projection is not None:  # its projection needs J_c and M⁻¹J_cᵀu, which (q, qd, tau, u, phi) do not give
+        raise ConfigError(
+            f"checkpoint {str(checkpoint)!r} is a projected model ({module.projection} metric): its prediction needs "
+            "J_c and M⁻¹J_cᵀu as inputs, which the exported (q, qd, tau, u, phi) model does not take; not exported"
+        )
     physical = PhysicalDynamics(module.net, module.normaliser).eval()
     n = module.normaliser.y_mean.numel()
     if module.normaliser.x_mean.numel() != 3 * n + 4:

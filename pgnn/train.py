@@ -68,7 +68,15 @@ def run_config_hash(cfg: DictConfig) -> str:
 
 # What members of one group may differ in: they share everything else (training data, split,
 # network, optimiser, batch size, epoch cap, early stopping) and train as one stacked model.
-MEMBER_SETTINGS = ("seed", "model.name", "model.use_penalty", "model.loss", "lambda_schedule", "lambda_imp")
+MEMBER_SETTINGS = (
+    "seed",
+    "model.name",
+    "model.use_penalty",
+    "model.loss",
+    "model.projection",
+    "lambda_schedule",
+    "lambda_imp",
+)
 
 
 def member_group_key(cfg: DictConfig) -> str:
@@ -160,6 +168,11 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not isinstance(cfg.model.loss.second_order, bool):
         raise ConfigError(f"model.loss.second_order = {cfg.model.loss.second_order!r} is invalid: true or false")
+    projection = OmegaConf.select(cfg, "model.projection")
+    if projection is not None:
+        if projection.get("metric") not in ("mass", "euclidean"):
+            raise ConfigError(f"model.projection.metric = {projection.get('metric')!r} is invalid: mass or euclidean")
+        _int_at_least(cfg, "model.projection.warm_start_epochs", 0)
     baseline = OmegaConf.select(cfg, "model.baseline")
     if baseline is not None and baseline not in BASELINES:
         raise ConfigError(f"model.baseline = {baseline!r} is invalid: allowed {list(BASELINES)} or null")
@@ -416,12 +429,16 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
         if m.cfg.seed is not None:  # seed 0 is a seed; after data loading, so a cached/generated dataset agree
             L.seed_everything(m.cfg.seed, workers=True, verbose=False)
         nets.append(hydra.utils.instantiate(m.cfg.model.net))
+        projection = OmegaConf.select(m.cfg, "model.projection")
         specs.append(
             MemberSpec(
                 use_penalty=bool(m.cfg.model.use_penalty),
                 penalty=m.cfg.model.loss.penalty,
                 second_order=bool(m.cfg.model.loss.second_order),
+                projection=None if projection is None else str(projection.metric),
+                projection_warm_start=0 if projection is None else int(projection.warm_start_epochs),
                 hparams={
+                    "projection": None if projection is None else str(projection.metric),
                     "use_penalty": bool(m.cfg.model.use_penalty),
                     "lambda_imp": float(m.schedule(0)),
                     "penalty": m.cfg.model.loss.penalty,
@@ -563,6 +580,8 @@ def _write_results(m: _Member, datamodule: ContactDataModule, test: dict, traine
         "test_envs": list(m.cfg.scenario.test),
         "model": m.cfg.model.name,
         "baseline": OmegaConf.select(m.cfg, "model.baseline"),
+        "projection": OmegaConf.to_container(m.cfg.model.projection) if m.cfg.model.get("projection") else None,
+        "protocol": OmegaConf.select(m.cfg, "protocol.name", default="paper"),  # conf/protocol: paper | budget
         "penalty": {
             "used": bool(m.cfg.model.use_penalty),
             "kind": m.cfg.model.loss.penalty,

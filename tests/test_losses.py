@@ -109,3 +109,20 @@ def test_the_training_loss_penalises_de_standardised_predictions_and_its_gradien
     expected = 2 * z.detach() / z.numel()
     expected[0, 2, 2] += -lam / 2 * 1.0 * sigma[2]  # J_cᵀu = e_2 for the violating sample 2
     torch.testing.assert_close(z.grad, expected)
+
+
+def test_projection_against_a_hand_computed_case():
+    """J_c picks q̈[:3], u = +z, so a = e_2 and s = q̈_2. Mass metric with M⁻¹a = (0, 0.5, 2, 0...):
+    aᵀM⁻¹a = 2; the violating sample (s = -3) moves by M⁻¹a · (margin + 3) / 2 and ends at s = margin."""
+    b = _batch()
+    direction = torch.zeros(3, 7)
+    direction[:, 1], direction[:, 2] = 0.5, 2.0
+    out = losses.project_onto_contact(
+        qdd=b["qdd"], u=b["u"], jc=b["jc"], phi=b["phi"], direction=direction, margin=0.01
+    )
+    expected = b["qdd"].clone()
+    expected[2, 1] += 0.5 * 3.01 / 2
+    expected[2, 2] += 2.0 * 3.01 / 2  # -3 + 3.01 = 0.01
+    torch.testing.assert_close(out, expected)  # free sample 0 (s = -5) and satisfied sample 1 untouched
+    s = losses.contact_acceleration(qdd=out, u=b["u"], jc=b["jc"])
+    assert float(s[2]) == pytest.approx(0.01)

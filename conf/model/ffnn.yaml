@@ -2,6 +2,7 @@
 name: ffnn
 use_penalty: false
 baseline: null           # a trained network; constant | linear | rigid_body: conf/model/<that>.yaml
+projection: null         # no projection onto the constraint (conf/model/projected.yaml sets one)
 
 net:
   _target_: pgnn.modules.networks.MLP

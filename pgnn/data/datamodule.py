@@ -1,5 +1,10 @@
 """LightningDataModule of a scenario: which environments it trains on and which it tests on.
 
+Test sets: an environment that the scenario trains on and tests on keeps its held-out test
+trajectories (``data.test_fraction`` of them, fold ``data.split_seed``: ``pgnn.data.splits``); an
+environment that it only tests on (the target of a transfer scenario, e.g. the 45 degree plane in
+``flat_to_incline``) was never seen in training, so all its trajectories are its test set.
+
 Everything lives in memory as tensors on the training device; a batch is a slice of a
 once-per-epoch shuffled copy, so there is no per-sample Python collation.
 
@@ -23,13 +28,14 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from pgnn.data.dataset import Dataset, load_dataset, validate_env_config
-from pgnn.data.splits import Split, split_trajectories
+from pgnn.data.splits import Split, split_trajectories, transfer_split
 from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
 
 INPUT_FIELDS = ("q", "qd", "tau", "u", "phi")  # network input, in this order: 3n + 4 = 25 columns
 TARGET_FIELD = "qdd"
-PENALTY_FIELDS = ("phi", "u", "jc", "jdot_qd")  # carried in every batch for L_IMP (physical units)
+# carried in every batch for L_IMP and the projection (physical units)
+PENALTY_FIELDS = ("phi", "u", "jc", "jdot_qd", "minv_a")
 EVAL_FIELDS = ("traj", "t", "env")  # carried in validation/test batches for per-trajectory metrics
 
 
@@ -99,13 +105,14 @@ class ContactDataModule(L.LightningDataModule):
     Args:
         envs: Environment name -> composed ``env`` config node (``scenario.envs``).
         train: Names of the environments trained and validated on (their non-test trajectories).
-        test: Names of the environments tested on (their test trajectories).
+        test: Names of the environments tested on: their held-out test trajectories if they are
+            also in ``train``, else all their trajectories.
         data_dir: Dataset cache root (``paths.data_dir``).
         workers: Processes for generating a missing dataset.
         batch_size: Training batch size (paper: 16).
         eval_batch_size: Validation/test batch size (affects speed only).
-        split_seed: Data seed for the trajectory split; independent of the training seed.
-        test_fraction: Share of each environment's trajectories held out for testing.
+        split_seed: Data seed (fold) of the trajectory split; independent of the training seed.
+        test_fraction: Share of each trained-on environment's trajectories held out for testing.
         val_fraction: Share of the remaining trajectories used for validation.
         shuffle_seeds: Per-epoch shuffling seed of each member of the group trained (the training
             seeds; one for a single run). Settable before each fit.
@@ -161,14 +168,17 @@ class ContactDataModule(L.LightningDataModule):
         # Split before loading anything, so a bad split is reported before data generation or training.
         self.splits: dict[str, Split] = {}
         for name in self.env_names:
-            need = (("train", "val") if name in self.train_envs else ()) + (("test",) if name in self.test_envs else ())
+            n_trajectories = int(self.envs[name].n_trajectories)
+            if name not in self.train_envs:  # unseen in training: every trajectory is a test trajectory
+                self.splits[name] = transfer_split(n_trajectories, name=f"env {name}")
+                continue
             self.splits[name] = split_trajectories(
-                int(self.envs[name].n_trajectories),
+                n_trajectories,
                 test_fraction=test_fraction,
                 val_fraction=val_fraction,
                 seed=split_seed,
                 name=f"env {name}",
-                need=need,
+                need=("train", "val", "test") if name in self.test_envs else ("train", "val"),
             )
         self.datasets: dict[str, Dataset] = {}
         self.parts: dict[str, dict[str, Tensor]] = {}

@@ -44,7 +44,8 @@ from pgnn.sim import (
     step_counts,
 )
 
-FORMAT_VERSION = 3  # bump when the meaning or layout of the stored arrays changes (3: settling phase, *_true)
+# bump when the meaning or layout of the stored arrays changes (3: settling phase, *_true; 4: minv_a)
+FORMAT_VERSION = 4
 DATA_FILE = "data.npz"
 META_FILE = "meta.json"
 SCENE_FILE = "scene.xml"

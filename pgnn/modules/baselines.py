@@ -30,6 +30,7 @@ from torch import Tensor
 from pgnn.errors import ConfigError
 from pgnn.modules.member_group import score_predictions
 from pgnn.sim import build_scene, rigid_body_qdd
+from pgnn.sim.closed_loop import Predict
 
 BASELINES = ("constant", "linear", "rigid_body")
 LINEAR_RCOND = 1e-6  # relative singular-value cut-off of the least-squares fit (see the module docstring)
@@ -191,3 +192,47 @@ def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False) 
         the structure of ``MemberGroup.test_metrics[k]``.
     """
     return score_test_outputs(baseline_test_outputs(name, datamodule), second_order=second_order)
+
+
+def baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
+    """A baseline as a ``pgnn.sim.closed_loop.Predict``, fitted on the training part as ``predict_baseline`` fits it.
+
+    What ``fit_and_test_baseline`` scores at the recorded test inputs, made callable at any state:
+    ``constant`` returns the training mean of q̈; ``linear`` standardises the 25 inputs with the
+    training statistics and applies the least-squares fit; ``rigid_body`` is ``rigid_body_qdd`` in
+    ``env``'s scene (``u`` and ``phi`` unused).
+
+    Args:
+        name: One of ``BASELINES``.
+        datamodule: A ``ContactDataModule`` (set up here if it is not yet).
+        env: The environment the model is rolled out in (``datamodule.envs`` key).
+
+    Returns:
+        ``predict(q, qd, tau, u, phi) -> qdd``: numpy float64, (B, 7), (B, 7), (B, 7), (B, 3), (B,) -> (B, 7) rad/s².
+
+    Raises:
+        ConfigError: ``name`` is not a baseline, or ``env`` is not one of the data module's.
+    """
+    if name not in BASELINES:
+        raise ConfigError(f"model.baseline = {name!r} is not a baseline; allowed: {', '.join(BASELINES)}")
+    if env not in datamodule.envs:
+        raise ConfigError(f"env {env!r} is not one of the data module's: {sorted(datamodule.envs)}")
+    if name == "rigid_body":
+        scene = build_scene(datamodule.envs[env])
+        return lambda q, qd, tau, u, phi: rigid_body_qdd(scene, q=q, qd=qd, tau=tau)
+    datamodule.setup("fit")
+    norm = datamodule.normaliser
+    y_mean, y_std = norm.y_mean.double().cpu(), norm.y_std.double().cpu()
+    train = datamodule.parts["train"]
+    if name == "constant":
+        mean = (fit_constant(train["y"].cpu()) * y_std + y_mean).numpy()
+        return lambda q, qd, tau, u, phi: np.tile(mean, (len(q), 1))
+    weight, bias = fit_linear(train["x"].cpu(), train["y"].cpu())
+    x_mean, x_std = norm.x_mean.double().cpu(), norm.x_std.double().cpu()
+
+    def linear(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        # the data module's input order (INPUT_FIELDS): q, qd, tau, u, phi
+        x = torch.from_numpy(np.concatenate([q, qd, tau, u, np.asarray(phi)[:, None]], axis=1).astype(np.float64))
+        return (predict_linear((x - x_mean) / x_std, weight, bias) * y_std + y_mean).numpy()
+
+    return linear

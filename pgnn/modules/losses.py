@@ -105,3 +105,41 @@ def violation_sums(s: Tensor, *, phi: Tensor) -> Tensor:
         ],
         dim=-1,
     )
+
+
+# What the projection lifts s to (m/s²), not 0: float32 rounding of q̈ (up to ~1e-4 m/s² in s at the
+# accelerations of these data) must not leave a projected prediction just below the surface.
+PROJECTION_MARGIN = 1e-3
+
+
+def project_onto_contact(
+    *,
+    qdd: Tensor,
+    u: Tensor,
+    jc: Tensor,
+    phi: Tensor,
+    direction: Tensor,
+    jdot_qd: Tensor | None = None,
+    margin: float = PROJECTION_MARGIN,
+) -> Tensor:
+    """The closest q̈* to ``qdd`` in the metric of ``direction`` with ``s(q̈*) ≥ margin`` on in-contact samples.
+
+    With a = J_cᵀu and ``direction`` = M⁻¹a (Gauss's principle of least constraint: the closest
+    acceleration in the mass-matrix metric) or a (Euclidean),
+    ``q̈* = q̈ + direction · relu(margin − s(q̈)) / (aᵀ direction)``; free samples, satisfied samples and
+    samples with ``aᵀ direction ≤ 0`` (no normal direction) are left as they are.
+
+    Args:
+        qdd: (..., B, n) joint accelerations, rad/s².
+        u, jc, phi, jdot_qd: as for ``contact_acceleration`` / ``contact_penalty``.
+        direction: (..., B, n) the correction's direction.
+        margin: The s (m/s²) a violating sample is lifted to.
+
+    Returns:
+        (..., B, n) projected q̈; differentiable in ``qdd`` (the projection is trained through).
+    """
+    s = contact_acceleration(qdd=qdd, u=u, jc=jc, jdot_qd=jdot_qd)
+    gain = contact_acceleration(qdd=direction, u=u, jc=jc)  # aᵀ direction
+    usable = (phi > 0.5) & (gain > 0)
+    step = torch.where(usable, torch.relu(margin - s) / torch.where(usable, gain, torch.ones_like(gain)), 0.0)
+    return qdd + direction * step.unsqueeze(-1)

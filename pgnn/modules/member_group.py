@@ -24,13 +24,15 @@ import torch
 from torch import Tensor
 
 from pgnn.modules import losses
-from pgnn.modules.member_step import TERMS, MemberStep, Variants
+from pgnn.modules.member_step import TERMS, MemberStep, Variants, project
 from pgnn.modules.networks import MLP
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.stacked import StackedMLP
 
 # The member step is the optimiser (configure_optimizers returns None on purpose): Lightning's notice says nothing.
 warnings.filterwarnings("ignore", message=r"`LightningModule.configure_optimizers` returned `None`")
+
+PROJECTIONS = (None, "mass", "euclidean")
 
 # Adam's settings the member step implements; any other value is a different update rule.
 ADAM_FIXED = {"weight_decay": 0, "amsgrad": False, "maximize": False, "differentiable": False}
@@ -44,12 +46,17 @@ class MemberSpec:
         use_penalty: PGNN (L_IMP in the loss) or FFNN (never computes it).
         penalty: ``"hinge"`` or ``"squared_hinge"``.
         second_order: Include ``uᵀ J̇_c q̇`` in the constraint.
+        projection: Project the prediction onto the constraint in the forward pass: ``"mass"``
+            (the mass-matrix metric, Gauss's principle), ``"euclidean"``, or None (no projection).
+        projection_warm_start: Epochs trained without the projection first (HardNet's warm start).
         hparams: The member's ``hyper_parameters`` in its checkpoints (see ``DynamicsModule``).
     """
 
     use_penalty: bool
     penalty: str = "hinge"
     second_order: bool = False
+    projection: str | None = None
+    projection_warm_start: int = 0
     hparams: dict = field(default_factory=dict)
 
 
@@ -122,10 +129,18 @@ class MemberGroup(L.LightningModule):
         self.register_buffer("squared_hinge", torch.tensor(squared), persistent=False)
         self.register_buffer("second_order", torch.tensor([s.second_order for s in specs]), persistent=False)
         self.register_buffer("active", torch.ones(self.k, dtype=torch.bool), persistent=False)
+        for spec in specs:
+            if spec.projection not in PROJECTIONS:
+                raise ValueError(f"projection = {spec.projection!r} is not one of {PROJECTIONS}")
+        projects = [s.projection is not None for s in specs]
+        self.register_buffer("projects", torch.tensor(projects), persistent=False)  # the member is projected
+        self.register_buffer("projected", torch.tensor(projects), persistent=False)  # and is so this epoch
+        self.register_buffer("euclidean", torch.tensor([s.projection == "euclidean" for s in specs]), persistent=False)
         self.variants = Variants(
             penalty=any(s.use_penalty for s in specs),
             squared_hinge=any(s.use_penalty and q for s, q in zip(specs, squared, strict=True)),
-            second_order=any(s.use_penalty and s.second_order for s in specs),
+            second_order=any(s.second_order and (s.use_penalty or s.projection) for s in specs),
+            projection=any(projects),
         )
         self.compile_step = bool(compile_step)
         self.step = MemberStep(compile=False)
@@ -159,6 +174,8 @@ class MemberGroup(L.LightningModule):
             "use_penalty": self.use_penalty,
             "squared_hinge": self.squared_hinge,
             "second_order": self.second_order,
+            "projected": self.projected,
+            "euclidean": self.euclidean,
             "active": self.active,
         }
 
@@ -198,6 +215,8 @@ class MemberGroup(L.LightningModule):
         self._epoch_steps = 0
         self._bad_step = None
         self._compact = self._compaction()
+        warm = torch.tensor([self.current_epoch >= s.projection_warm_start for s in self.specs])
+        self.projected.copy_(self.projects & warm.to(self.projects.device))
 
     def _compaction(self) -> Tensor | None:
         """The members this epoch steps: the active ones, padded with stopped ones to a power of two.
@@ -326,8 +345,17 @@ class MemberGroup(L.LightningModule):
 
     # ---- validation and test ----------------------------------------------------------------------
 
+    def _predict(self, batch: dict[str, Tensor], projected: Tensor) -> Tensor:
+        """(K, B, n) standardised predictions of every member on a shared batch, projected where ``projected``."""
+        pred = self(batch["x"])
+        if not bool(projected.any()):
+            return pred
+        shared = {key: batch[key].expand(self.k, *batch[key].shape) for key in ("u", "jc", "phi", "jdot_qd", "minv_a")}
+        settings = {**self.member_settings(), "projected": projected}
+        return project(pred, shared, settings, self.normaliser.y_mean, self.normaliser.y_std)
+
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
-        pred = self(batch["x"])  # (K, B, n)
+        pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch
         err = (pred - batch["y"]) ** 2
         self._add("val/sq", err.sum(dim=(1, 2)))
         self._add("val/count", torch.full((), float(err[0].numel()), device=err.device))
@@ -351,7 +379,7 @@ class MemberGroup(L.LightningModule):
         self._test_batches = []
 
     def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
-        self._test_batches.append({**batch, "pred": self(batch["x"]).detach()})
+        self._test_batches.append({**batch, "pred": self._predict(batch, self.projects).detach()})
 
     def on_test_epoch_end(self) -> None:
         keys = [k for k in self._test_batches[0] if k != "pred"]

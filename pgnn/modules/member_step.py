@@ -47,6 +47,7 @@ class Variants:
     penalty: bool  # some member uses L_IMP
     squared_hinge: bool  # some member uses the squared hinge
     second_order: bool  # some member includes uᵀ J̇_c q̇
+    projection: bool = False  # some member projects its prediction onto the constraint
 
 
 def loss_terms(
@@ -60,13 +61,16 @@ def loss_terms(
     """Each member's ``mse``, ``l_imp`` and ``loss = mse + λ · l_imp`` (paper Eq. 11): ``(K,)`` each.
 
     Args:
-        pred: (K, B, n) standardised predictions.
-        batch: (K, B, ...) minibatch per member: ``y`` standardised, ``u``, ``jc``, ``phi``, ``jdot_qd`` physical.
+        pred: (K, B, n) standardised predictions (of the network; a projected member's are projected here).
+        batch: (K, B, ...) minibatch per member: ``y`` standardised, ``u``, ``jc``, ``phi``, ``jdot_qd``,
+            ``minv_a`` physical.
         members: (K,) per-member settings: ``lambda_imp`` (float), ``use_penalty``, ``squared_hinge``,
-            ``second_order`` (bool).
+            ``second_order``, ``projected``, ``euclidean`` (bool).
         y_mean, y_std: (n,) the targets' standardisation; L_IMP is computed on de-standardised q̈.
         variants: Which variants any member uses (the others are not computed).
     """
+    if variants.projection:
+        pred = project(pred, batch, members, y_mean, y_std)
     mse = losses.mse(pred, batch["y"])
     if not variants.penalty:
         zero = torch.zeros_like(mse)
@@ -86,6 +90,25 @@ def loss_terms(
     # where, not λ·0: an FFNN member's loss is its MSE alone
     penalised = torch.where(members["use_penalty"], members["lambda_imp"] * l_imp, torch.zeros_like(l_imp))
     return {"mse": mse, "l_imp": l_imp, "loss": mse + penalised}
+
+
+def project(
+    pred: Tensor, batch: dict[str, Tensor], members: dict[str, Tensor], y_mean: Tensor, y_std: Tensor
+) -> Tensor:
+    """Projected members' standardised predictions onto ``s ≥ margin`` (``losses.project_onto_contact``).
+
+    In the mass-matrix metric (direction M⁻¹J_cᵀu, recorded as ``minv_a``) or, for ``euclidean``
+    members, the Euclidean one (J_cᵀu); with ``uᵀJ̇_c q̇`` for second-order members. Other members'
+    predictions are returned exactly as given.
+    """
+    qdd = pred * y_std + y_mean
+    a = torch.matmul(batch["jc"].transpose(-1, -2), batch["u"].unsqueeze(-1)).squeeze(-1)  # J_cᵀu
+    direction = torch.where(members["euclidean"].view(-1, 1, 1), a, batch["minv_a"])
+    jdot = torch.where(members["second_order"].view(-1, 1, 1), batch["jdot_qd"], torch.zeros_like(batch["jdot_qd"]))
+    projected = losses.project_onto_contact(
+        qdd=qdd, u=batch["u"], jc=batch["jc"], phi=batch["phi"], direction=direction, jdot_qd=jdot
+    )
+    return torch.where(members["projected"].view(-1, 1, 1), (projected - y_mean) / y_std, pred)
 
 
 def member_step(

@@ -565,6 +565,7 @@ def _features(rows: int, nv: int) -> dict[str, np.ndarray]:
         "phi": np.zeros(rows),
         "jc": np.zeros((rows, 3, nv)),
         "jdot_qd": np.zeros((rows, 3)),
+        "minv_a": np.zeros((rows, nv)),
     }
 
 

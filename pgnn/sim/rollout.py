@@ -44,6 +44,7 @@ SAMPLE_FIELDS: dict[str, tuple[int, ...]] = {
     "u": (3,),
     "jc": (3, 7),
     "jdot_qd": (3,),
+    "minv_a": (7,),
     "tip_pos": (3,),
     "tip_dist": (),
     "traj": (),
@@ -242,6 +243,7 @@ class _ContactScratch:
         self.jacp = np.zeros((3, model.nv))
         self.jdot = np.zeros((3, model.nv))
         self.fromto = np.zeros(6)
+        self.minv_a = np.zeros((1, model.nv))
 
 
 def _record_contact(scene: Scene, data: mujoco.MjData, out: dict, j: int, scratch: _ContactScratch, tolerance: float):
@@ -268,6 +270,10 @@ def _record_contact(scene: Scene, data: mujoco.MjData, out: dict, j: int, scratc
     mujoco.mj_jacDot(model, data, scratch.jdot, None, point, scene.cone_body)
     out["jc"][j] = scratch.jacp
     out["jdot_qd"][j] = scratch.jdot @ data.qvel
+    # M(q)⁻¹ J_cᵀ u, the direction of the mass-metric projection (Gauss's principle), from MuJoCo's
+    # factorisation of M at this state (computed by mj_fwdPosition, part of mj_step1)
+    mujoco.mj_solveM(model, data, scratch.minv_a, (scratch.jacp.T @ out["u"][j])[None, :])
+    out["minv_a"][j] = scratch.minv_a[0]
 
 
 def _stats(scene: Scene, out: dict, saturated: np.ndarray, q_ref: np.ndarray) -> dict[str, float]:
