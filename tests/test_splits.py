@@ -125,6 +125,7 @@ def _fake_dataset(n_traj=10, per_traj=5, offset=0.0):
         "u": np.tile([0.0, 0.0, 1.0], (n, 1)),
         "jc": rng.normal(size=(n, 3, 7)),
         "jdot_qd": rng.normal(size=(n, 3)),
+        "minv_a": rng.normal(size=(n, 7)),
         "traj": traj.astype(float),
         "t": np.tile(np.arange(per_traj) * 0.01, n_traj),
     }
@@ -151,7 +152,7 @@ def test_statistics_come_from_train_trajectories_only(monkeypatch):
     for part, ids in (("val", split.val), ("test", split.test)):
         assert set((dm.parts[part]["traj"] % 1_000_000).tolist()) == set(ids.tolist())
     assert dm.parts["train"]["x"].shape == (len(split.train) * 5, 25)
-    assert set(dm.parts["train"]) == {"x", "y", "phi", "u", "jc", "jdot_qd"}
+    assert set(dm.parts["train"]) == {"x", "y", "phi", "u", "jc", "jdot_qd", "minv_a"}
 
 
 def test_tensor_batches_slice_and_shuffle_per_epoch():

@@ -260,7 +260,7 @@ class MemberGroup(L.LightningModule):
         for start in range(0, rows, self.batch_size):
             batch = {k: v[:, start : start + self.batch_size].contiguous() for k, v in block.items()}
             n = batch["x"].shape[1]
-            args = (self.net, self._names, params, exp_avgs, exp_avg_sqs, steps, hyper, batch, settings)
+            args = (params, exp_avgs, exp_avg_sqs, steps, hyper, batch, settings)
             terms = self.step(*args, y_mean, y_std, self.variants, rows=n)
             for key in TERMS:
                 collected[key].append(terms[key])

@@ -19,20 +19,20 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
-from torch.func import functional_call, grad_and_value
+from torch.func import grad_and_value
 
 from pgnn.modules import losses
-from pgnn.modules.stacked import StackedMLP
+from pgnn.modules.stacked import stacked_forward
 
-# Graphs kept per process: one per group shape (members, widths, batch size, which penalty
-# variants occur). Dynamo's default of 8 would end a long single-process sweep (or the test
-# session) in a FailOnRecompileLimitHit fallback.
-_GRAPHS_PER_PROCESS = 64
+# Graphs kept per process: one per group shape (members, the compacted sizes once some stop,
+# widths, batch size, which loss variants occur). Dynamo's default of 8 would end a long
+# single-process sweep (or the test session) in the uncompiled fallback; raised process-wide
+# (never lowered) when a MemberStep compiles, as a context around each call costs ~15 us a step.
+_GRAPHS_PER_PROCESS = 128
 TERMS = ("mse", "l_imp", "loss")
 
 
@@ -112,8 +112,6 @@ def project(
 
 
 def member_step(
-    net: StackedMLP,
-    names: list[str],
     params: list[Tensor],
     exp_avgs: list[Tensor],
     exp_avg_sqs: list[Tensor],
@@ -128,8 +126,8 @@ def member_step(
     """One Adam step of every active member on its own minibatch, in place; returns ``loss_terms`` before it.
 
     Args:
-        net: The stacked network (its parameters are ``params``, in ``names`` order).
-        params, exp_avgs, exp_avg_sqs: Stacked parameters and Adam moments, updated in place.
+        params, exp_avgs, exp_avg_sqs: The stacked network's parameters (``StackedMLP.parameters()``
+            order) and their Adam moments, updated in place.
         steps: (K,) Adam step count per member (float32, as ``torch.optim.Adam``'s ``step``), in place.
         hyper: (4,) float64: lr, β1, β2, ε.
         batch: (K, B, ...) minibatches, one per member.
@@ -138,7 +136,7 @@ def member_step(
     """
 
     def total(ps: list[Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
-        pred = functional_call(net, dict(zip(names, ps, strict=True)), (batch["x"],))
+        pred = stacked_forward(ps, batch["x"])
         terms = loss_terms(pred, batch, members, y_mean, y_std, variants)
         return terms["loss"].sum(), terms  # members' gradients stay independent under the sum
 
@@ -193,6 +191,8 @@ class MemberStep:
         self._compiled_rows: int | None = None
         if compile:
             try:
+                config = torch._dynamo.config
+                config.recompile_limit = max(config.recompile_limit, _GRAPHS_PER_PROCESS)
                 self._compiled = torch.compile(member_step, dynamic=False, fullgraph=True)
                 self.kind = "compiled"
             except Exception as err:  # e.g. torch.compile is not supported on this Python
@@ -215,9 +215,8 @@ class MemberStep:
             if rows == self._compiled_rows:
                 first = self.compile_seconds is None
                 started = time.perf_counter()
-                limit = torch._dynamo.config.patch(recompile_limit=_GRAPHS_PER_PROCESS) if first else nullcontext()
                 try:  # no_grad: the in-place update is not differentiated (torch.func.grad ignores it)
-                    with torch.no_grad(), limit:
+                    with torch.no_grad():
                         terms = self._compiled(*args)
                 except Exception as err:  # the backends' errors have no common base class; nothing was updated
                     self._fall_back(describe_failure(err))

@@ -18,6 +18,21 @@ from torch import Tensor, nn
 from pgnn.modules.networks import MLP
 
 
+def stacked_forward(params: Sequence[Tensor], x: Tensor) -> Tensor:
+    """The stacked ReLU MLP as a function of its parameters: ``[weight0, bias0, weight1, ...]``, ``x: (K, B, in)``.
+
+    The compiled training step calls this, not the module, so that its graph depends on shapes
+    only, not on which group's module it steps (one graph serves every group of one shape).
+    """
+    h = x
+    n_layers = len(params) // 2
+    for i in range(n_layers):
+        h = torch.baddbmm(params[2 * i + 1], h, params[2 * i])
+        if i < n_layers - 1:
+            h = torch.relu(h)
+    return h
+
+
 class StackedMLP(nn.Module):
     """``K`` ReLU MLPs of equal widths, evaluated together.
 
@@ -46,11 +61,7 @@ class StackedMLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """``x: (K, B, in)`` (or ``(B, in)``, given to every member) -> ``(K, B, out)``."""
         h = x.expand(self.k, *x.shape) if x.ndim == 2 else x
-        for i in range(self.n_layers):
-            h = torch.baddbmm(getattr(self, f"bias{i}"), h, getattr(self, f"weight{i}"))
-            if i < self.n_layers - 1:
-                h = torch.relu(h)
-        return h
+        return stacked_forward(list(self.parameters()), h)
 
     @torch.no_grad()
     def member_state_dict(self, k: int) -> dict[str, Tensor]:
