@@ -23,7 +23,7 @@ from conftest import REPO
 from test_statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
-from pgnn.reporting.collect import RESULTS_FORMAT_VERSION
+from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 from pgnn.reporting.tables import Stat, model_sort_key
 
 SEEDS = range(6)
@@ -548,3 +548,98 @@ def test_report_reads_what_training_writes(tmp_path, data_dir):
     assert float(ratio[1]) == pytest.approx(tests["ffnn"]["nmse"] / tests["pgnn"]["nmse"], rel=5e-3)
     assert float(ratio[5]) == pytest.approx(tests["ffnn"]["mse"] / tests["pgnn"]["mse"], rel=5e-3)
     assert ratio[2] == "1" and ratio[3] == "1" and ratio[4] == "not resolved"
+
+
+# Closed-loop rollouts (rollouts.json "mean" per run) on the flat plane, per seed; None: undefined (a run
+# whose every trajectory blew up has no tracking RMS). PGNN's seed 5 has no rollouts.json.
+TRACKING_MM = {"ffnn": [12.0, 15.5, 9.8, 20.0, 11.0, 13.0], "pgnn": [4.1, 5.2, None, 3.9, 6.0], "rigid_body": [1.3]}
+PENETRATION_MM = {"ffnn": [3.1, 2.7, 4.0, 3.3, 2.9, 3.6], "pgnn": [0.9, 1.1, 2.5, 0.8, 1.0], "rigid_body": [1.6]}
+DIVERGED = {"ffnn": [0.5, 0.5, 1.0, 0.5, 0.0, 0.5], "pgnn": [0.0, 0.0, 1.0, 0.0, 0.0], "rigid_body": [0.0]}
+REFERENCE_PENETRATION = 0.42  # MuJoCo's own, on the same test trajectories: the same for every run
+
+
+def _rollout_mean(model: str, seed: int) -> dict:
+    scale = {"ffnn": 2.0, "pgnn": 1.0, "rigid_body": 0.5}[model] * (1 + 0.1 * seed)
+    return {
+        "tracking_rms_mm": TRACKING_MM[model][seed],
+        "tracking_max_mm": None,
+        "penetration_max_mm": PENETRATION_MM[model][seed],
+        "penetration_integral_mm_s": 0.3 * PENETRATION_MM[model][seed],
+        "reference_penetration_max_mm": REFERENCE_PENETRATION,
+        "reference_penetration_integral_mm_s": 0.1,
+        "time_to_divergence_s": None,
+        "diverged_fraction": DIVERGED[model][seed],
+        "blew_up_fraction": 0.0,
+        "open_loop_q_rms_rad": {"1": 1e-6 * scale, "10": 1e-4 * scale, "100": 1e-2 * scale},
+    }
+
+
+def _write_rollouts(job: pathlib.Path, mean: dict, *, checkpoint: str = "") -> None:
+    """A rollouts.json as ``python -m pgnn.rollouts`` writes it (two test trajectories)."""
+    env_settings = {"timestep_s": 0.001, "integrator": "implicitfast", "divergence_threshold_mm": 50.0}
+    rollouts = {
+        "format_version": ROLLOUTS_FORMAT_VERSION,
+        "checkpoint": checkpoint,
+        "config_hash": None,  # as the hand-made results.json: none
+        "settings": {"horizons": [1, 10, 100], "stride": 10, "threshold_m": 0.05, "trajectories": None},
+        "n_trajectories": 2,
+        "mean": mean,
+        "per_env": {"flat_horizontal": {"env": "flat_horizontal", "settings": env_settings, "mean": mean}},
+    }
+    (job / ROLLOUTS_FILE).write_text(json.dumps(rollouts))
+
+
+def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_path):
+    assert "Closed-loop rollouts" not in report([sweep], tmp_path / "none").read_text()  # no rollouts: no table
+    copy = tmp_path / "copy"
+    shutil.copytree(sweep, copy)
+    rigid = _write_job(copy, "flat", "rigid_body", 0, {"nmse": 500.0, "mse": 400.0}, penalty=False)
+    _write_rollouts(rigid, _rollout_mean("rigid_body", 0))
+    for model in ("ffnn", "pgnn"):
+        for seed in range(len(TRACKING_MM[model])):
+            _write_rollouts(copy / "flat" / model / "constant_50" / f"seed{seed}", _rollout_mean(model, seed))
+    stale = copy / "incline" / "ffnn" / "constant_50" / "seed0"  # rollouts of an earlier result in the directory
+    _write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
+    out = tmp_path / "report"
+    text = report([copy], out).read_text()
+    section = _section(text, "Closed-loop rollouts")
+    assert "computed-torque controller" in section and "h = 1 ms, MuJoCo's `implicitfast`" in section
+    assert "once the tip is 5 cm from MuJoCo's tip" in section
+    header = _cells(section, "| Environment |")
+    assert header[2:6] == ["seeds", "trajectories per run", "tip tracking RMS (mm)", "max penetration (mm)"]
+    assert header[6] == "max penetration, MuJoCo (mm)" and header[9:] == [
+        "diverged fraction",
+        "open-loop q RMS, 1 step (rad)",
+        "open-loop q RMS, 10 steps (rad)",
+        "open-loop q RMS, 100 steps (rad)",
+    ]
+    rows = [_cells(line, "|") for line in section.splitlines() if line.startswith("| Flat plane |")]
+    assert [row[1] for row in rows] == ["rigid_body (baseline)", "FFNN", "PGNN"]  # Tables 1/2's order and labels
+    assert not any(line.startswith("| 45° plane |") for line in section.splitlines())  # only a stale one there
+    assert rows[0][2:5] == ["1", "2", "1.3"]  # one run: its value alone
+    ffnn, pgnn = rows[1], rows[2]
+    assert ffnn[2] == "6" and pgnn[2] == "5 of 6"  # PGNN's seed 5 has no rollouts
+    for cells, model in ((ffnn, "ffnn"), (pgnn, "pgnn")):
+        seeds = range(len(TRACKING_MM[model]))
+        tracking = [v for v in TRACKING_MM[model] if v is not None]
+        column = cells[4].removesuffix(" (n = 4)")
+        assert (column != cells[4]) == (model == "pgnn")  # seed 2 blew up: 4 of the row's 5 runs
+        _assert_estimate(column, np.mean(tracking), _exact_bootstrap_ci(tracking))
+        for index, values in (
+            (5, PENETRATION_MM[model]),
+            (7, [0.3 * v for v in PENETRATION_MM[model]]),
+            (9, DIVERGED[model]),
+            (12, [_rollout_mean(model, s)["open_loop_q_rms_rad"]["100"] for s in seeds]),
+        ):
+            _assert_estimate(cells[index], np.mean(values), _exact_bootstrap_ci(values))
+        assert cells[6] == "0.42 [0.42, 0.42]"  # the simulator's own penetration beside the model's
+    missing = next(line for line in section.splitlines() if "have no rollouts.json" in line)
+    assert missing.startswith("13 of 25 runs have no rollouts.json (1 of them an out-of-date one")
+    assert "`python -m pgnn.rollouts copy`" in missing
+    rows = {(r["model"], r["seed"], r["scenario"]): r for r in csv.DictReader((out / "results.csv").open())}
+    assert float(rows[("ffnn", "3", "flat")]["rollout_tracking_rms_mm"]) == TRACKING_MM["ffnn"][3]
+    assert float(rows[("pgnn", "1", "flat")]["rollout_open_loop_q_rms_rad_10"]) == pytest.approx(1.1e-4)
+    assert rows[("pgnn", "1", "flat")]["rollout_trajectories"] == "2"
+    assert rows[("pgnn", "2", "flat")]["rollout_tracking_rms_mm"] == ""  # undefined for that run
+    assert rows[("pgnn", "5", "flat")]["rollout_diverged_fraction"] == ""  # no rollouts.json
+    assert rows[("ffnn", "0", "incline")]["rollout_diverged_fraction"] == ""  # a stale one is not read

@@ -54,6 +54,20 @@ ABLATION_COLUMNS = ("violation_rate", "mse_contact", "mse_free")
 OTHER_RUNS_COLUMNS = ("violation_rate",)
 RATIO_METRIC = "nmse"  # the paired FFNN / PGNN comparison and its verdict
 
+# Closed-loop rollouts (rollouts.json "mean", per run: averaged over its test trajectories), aggregated over
+# seeds like METRICS, and their column headings. Open-loop errors are "open_loop_q_rms_rad.<steps>", at the
+# command's fixed horizons (pgnn.sim.closed_loop.OPEN_LOOP_HORIZONS).
+ROLLOUT_HORIZONS = (1, 10, 100)
+ROLLOUT_METRICS = {
+    "tracking_rms_mm": "tip tracking RMS (mm)",
+    "penetration_max_mm": "max penetration (mm)",
+    "reference_penetration_max_mm": "max penetration, MuJoCo (mm)",
+    "penetration_integral_mm_s": "penetration integral (mm·s)",
+    "reference_penetration_integral_mm_s": "penetration integral, MuJoCo (mm·s)",
+    "diverged_fraction": "diverged fraction",
+    **{f"open_loop_q_rms_rad.{n}": f"open-loop q RMS, {n} step{'s' if n != 1 else ''} (rad)" for n in ROLLOUT_HORIZONS},
+}
+
 # Reference predictors (``model=`` of results.json), shown beside FFNN and PGNN under their own names.
 BASELINE_MODELS = ("constant", "linear", "rigid_body")
 PAPER_MODELS = ("ffnn", "pgnn")
@@ -120,6 +134,17 @@ class Cell:
     seeds: list[int | None]
     metrics: dict[str, Stat]
     regime: str = NO_REGIME
+    rollout_seeds: list[int | None] = dataclasses.field(default_factory=list)  # the runs with rollouts.json
+    rollouts: dict[str, Stat] = dataclasses.field(default_factory=dict)  # ROLLOUT_METRICS over those runs
+    rollout_trajectories: list[int] = dataclasses.field(default_factory=list)  # test trajectories of each
+
+
+def rollout_value(run: Run, key: str) -> float | None:
+    """One of :data:`ROLLOUT_METRICS` of a run (None without rollouts, or where the metric is undefined)."""
+    value = (run.rollouts or {}).get("mean")
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
 
 
 def group(runs: list[Run]) -> list[Cell]:
@@ -134,7 +159,20 @@ def group(runs: list[Run]) -> list[Cell]:
     for (regime, scenario, model, schedule), members in sorted(groups.items()):
         members.sort(key=lambda r: (r.seed is None, r.seed))
         metrics = {m: Stat.of([r.results["test"].get(m) for r in members]) for m in METRICS}
-        cells.append(Cell(scenario, model, schedule, [r.seed for r in members], metrics, regime))
+        rolled = [r for r in members if r.rollouts is not None]
+        cells.append(
+            Cell(
+                scenario,
+                model,
+                schedule,
+                [r.seed for r in members],
+                metrics,
+                regime,
+                rollout_seeds=[r.seed for r in rolled],
+                rollouts={k: Stat.of([rollout_value(r, k) for r in rolled]) for k in ROLLOUT_METRICS} if rolled else {},
+                rollout_trajectories=[int(r.rollouts.get("n_trajectories") or 0) for r in rolled],
+            )
+        )
     return cells
 
 

@@ -397,7 +397,9 @@ def closed_loop_metrics(
         ``tracking_rms_mm``: RMS over states 0..N of the tip's distance from MuJoCo's tip at the
         same instant (None if the model blew up); ``tracking_max_mm`` likewise;
         ``penetration_max_mm``, ``penetration_integral_mm_s`` (``penetration``, over the states
-        reached) and the same for MuJoCo's run (``reference_*``); ``diverged`` and
+        until divergence: after it the tip is elsewhere, and a model whose tip flew off the plane
+        would score no penetration) and the same for MuJoCo's run over the same window
+        (``reference_*``); ``diverged`` and
         ``time_to_divergence_s`` (the tip 5 cm (``threshold``) off MuJoCo's tip, or a blow-up;
         None if never); ``blew_up`` and ``blow_up_time_s``.
     """
@@ -407,8 +409,9 @@ def closed_loop_metrics(
     if blew_up:
         error[run.blow_up_step + 1 :] = np.nan
     divergence = time_to_divergence(error=error, timestep=h, threshold=threshold)
-    depth_max, depth_integral = penetration(tip=run.tip, plane=plane, timestep=h)
-    ref_max, ref_integral = penetration(tip=reference.tip, plane=plane, timestep=h)
+    window = len(run.tip) if divergence is None else min(round(divergence / h) + 1, len(run.tip))
+    depth_max, depth_integral = penetration(tip=run.tip[:window], plane=plane, timestep=h)
+    ref_max, ref_integral = penetration(tip=reference.tip[:window], plane=plane, timestep=h)
     return {
         "index": int(run.index),
         "duration_s": reference.n_steps * h,

@@ -25,6 +25,21 @@ from omegaconf import DictConfig
 
 from pgnn.sim.scene import Scene, build_scene
 
+_CONTACT_FREE: dict[int, tuple[mujoco.MjModel, mujoco.MjModel]] = {}  # id(model) -> (model, its copy)
+
+
+def _contact_free(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of ``model`` with constraints and contact off, made once per model (a copy costs ~4 ms:
+    the meshes), so rolling a rigid-body model out step by step does not copy it at every step."""
+    cached = _CONTACT_FREE.get(id(model))
+    if cached is None or cached[0] is not model:
+        free = copy.copy(model)  # an independent copy: the scene's own model keeps its constraints
+        free.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT | mujoco.mjtDisableBit.mjDSBL_CONTACT
+        if len(_CONTACT_FREE) >= 8:
+            _CONTACT_FREE.pop(next(iter(_CONTACT_FREE)))
+        cached = _CONTACT_FREE[id(model)] = (model, free)  # holding model keeps its id from being reused
+    return cached[1]
+
 
 def rigid_body_qdd(scene_or_env: Scene | DictConfig, *, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Contact-free forward dynamics of the scene's robot at a batch of states and torques.
@@ -43,8 +58,7 @@ def rigid_body_qdd(scene_or_env: Scene | DictConfig, *, q: np.ndarray, qd: np.nd
         ValueError: the arrays are not (B, nv) with one common B, or are not finite.
     """
     scene = scene_or_env if isinstance(scene_or_env, Scene) else build_scene(scene_or_env)
-    model = copy.copy(scene.model)  # an independent copy: the scene's own model keeps its constraints
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    model = _contact_free(scene.model)
     nv = model.nv
     arrays = {name: np.asarray(v, dtype=np.float64) for name, v in (("q", q), ("qd", qd), ("tau", tau))}
     lengths = {name: v.shape[0] if v.ndim == 2 else None for name, v in arrays.items()}

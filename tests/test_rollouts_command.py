@@ -1,0 +1,156 @@
+"""``python -m pgnn.rollouts``: closed-loop rollouts of real tiny runs, written beside their results.json.
+
+Two runs of tests/test_train.py's tiny env (10 one-second trajectories, 1 test trajectory): a
+2-epoch PGNN (a checkpoint) and ``model=rigid_body`` (a baseline, nothing trained). Each gets
+``.hydra/config.yaml`` as Hydra writes it for ``python -m pgnn.train``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import REPO
+from omegaconf import OmegaConf, open_dict
+from test_train import make_cfg
+
+import pgnn.train as train_mod
+from pgnn import rollouts
+from pgnn.modules import baselines
+from pgnn.reporting import tables
+from pgnn.sim import closed_loop
+
+ENV = "flat_horizontal"
+
+
+def _train(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str) -> dict:
+    """A tiny run as ``python -m pgnn.train`` leaves it: results.json and the job's (unresolved) config."""
+    cfg = make_cfg(out, data_dir, *overrides)
+    results, _ = train_mod.train(cfg)
+    task = copy.deepcopy(cfg)
+    with open_dict(task):
+        del task["hydra"]  # Hydra saves the job's config without its own node, interpolations kept
+    (out / ".hydra").mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(task, out / ".hydra" / "config.yaml")
+    return results
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, data_dir) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("rollouts") / "sweep"
+    _train(root / "pgnn", data_dir, "seed=0")
+    _train(root / "rigid_body", data_dir, "model=rigid_body")
+    return root
+
+
+@pytest.fixture(scope="module")
+def rolled(sweep) -> subprocess.CompletedProcess:
+    """``python -m pgnn.rollouts <sweep> --trajectories 1`` (one process: ``--workers 2`` costs ~10 s of imports)."""
+    return subprocess.run(
+        [sys.executable, "-m", "pgnn.rollouts", str(sweep), "--trajectories", "1"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def _numbers(obj):
+    if isinstance(obj, dict):
+        return [x for v in obj.values() for x in _numbers(v)]
+    if isinstance(obj, list):
+        return [x for v in obj for x in _numbers(v)]
+    return [obj] if isinstance(obj, float | int) and not isinstance(obj, bool) else []
+
+
+def test_every_run_gets_rollouts_json_with_finite_metrics(sweep, rolled):
+    assert rolled.returncode == 0, rolled.stderr
+    written = {}
+    for name in ("pgnn", "rigid_body"):
+        results = json.loads((sweep / name / "results.json").read_text())
+        data = json.loads((sweep / name / "rollouts.json").read_text())
+        written[name] = data
+        assert data["checkpoint"] == results["checkpoint"] and data["config_hash"] == results["config_hash"]
+        assert data["settings"] == rollouts.settings(1) and data["n_trajectories"] == 1
+        assert list(data["per_env"]) == [ENV] and data["dataset_hashes"] == results["dataset_hashes"]
+        assert all(math.isfinite(x) for x in _numbers(data))
+        mean = data["mean"]
+        for key in ("penetration_max_mm", "penetration_integral_mm_s", "reference_penetration_max_mm"):
+            assert mean[key] is not None and mean[key] >= 0
+        assert set(mean["open_loop_q_rms_rad"]) == {"1", "10", "100"}
+        assert all(v is not None and v > 0 for v in mean["open_loop_q_rms_rad"].values())
+        assert mean == data["per_env"][ENV]["mean"]  # one env: the pooled mean is the env's
+    assert written["pgnn"]["checkpoint"].endswith(".ckpt") and written["rigid_body"]["checkpoint"] == ""
+    # the same test trajectory, so MuJoCo's own penetration is the same reference for both
+    pgnn_traj, rigid_traj = (written[n]["per_env"][ENV]["trajectories"][0] for n in ("pgnn", "rigid_body"))
+    assert pgnn_traj["index"] == rigid_traj["index"]
+    # MuJoCo's penetration over each model's window (until it diverged): the rigid-body model never
+    # diverges here, so its window is the whole trajectory and holds the other's
+    assert pgnn_traj["reference_penetration_max_mm"] <= rigid_traj["reference_penetration_max_mm"]
+    # contact-free MuJoCo dynamics track MuJoCo within millimetres over one second (measured 1.3 mm)
+    assert written["rigid_body"]["mean"]["tracking_rms_mm"] < 20 and not rigid_traj["diverged"]
+    lines = rolled.stdout.splitlines()
+    assert lines[-1] == "2 runs evaluated, 0 up to date (skipped), 0 failed"
+    header = next(i for i, line in enumerate(lines) if line.startswith("run "))
+    assert "tracking RMS (mm)" in lines[header] and "diverged fraction" in lines[header]
+    table = lines[header + 1 : -1]
+    assert [row.split()[1] for row in table] == ["pgnn", "rigid_body"] and all("evaluated" in r for r in table)
+
+
+def test_a_second_call_skips_up_to_date_runs(sweep, rolled, capsys):
+    assert rolled.returncode == 0, rolled.stderr
+    before = {p: p.read_text() for p in sweep.rglob("rollouts.json")}
+    rollouts.main([str(sweep), "--trajectories", "1"])
+    out = capsys.readouterr().out
+    assert out.splitlines()[-1] == "0 runs evaluated, 2 up to date (skipped), 0 failed" and "up to date" in out
+    assert {p: p.read_text() for p in sweep.rglob("rollouts.json")} == before
+    results = json.loads((sweep / "pgnn" / "results.json").read_text())
+    assert rollouts.is_up_to_date(sweep / "pgnn", results, rollouts.settings(1))
+    assert not rollouts.is_up_to_date(sweep / "pgnn", results, rollouts.settings(None))  # other settings: redo
+    assert not rollouts.is_up_to_date(sweep / "pgnn", {**results, "checkpoint": "other.ckpt"}, rollouts.settings(1))
+
+
+def test_user_errors_exit_2_with_one_line(sweep, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    broken = tmp_path / "broken"  # a run whose checkpoint is gone
+    shutil.copytree(sweep / "pgnn", broken, ignore=shutil.ignore_patterns("checkpoints", "rollouts.json"))
+    results = json.loads((broken / "results.json").read_text())
+    results["checkpoint"] = str(tmp_path / "gone" / "best-001.ckpt")
+    (broken / "results.json").write_text(json.dumps(results))
+    for args, message in (
+        ([str(tmp_path / "nope")], "does not exist"),
+        ([str(empty)], "no finished run under"),
+        ([str(broken)], "best-001.ckpt"),
+        ([str(sweep), "--trajectories", "0"], "--trajectories 0 is invalid"),
+    ):
+        with pytest.raises(SystemExit) as exit_:
+            rollouts.main(args)
+        captured = capsys.readouterr()
+        assert exit_.value.code == 2 and captured.out == "", args
+        assert len(captured.err.splitlines()) == 1 and captured.err.startswith("error: ") and message in captured.err
+    assert not (broken / "rollouts.json").exists()
+
+
+def test_a_baseline_predictor_predicts_what_the_baseline_was_scored_with(tmp_path, data_dir):
+    datamodule = train_mod.build_datamodule(make_cfg(tmp_path, data_dir, "model=linear"))
+    datamodule.setup("fit")
+    rows = datamodule.parts["test"]
+    inputs = baselines.physical_inputs(datamodule, part="test")
+    u, phi = rows["u"].double().numpy(), rows["phi"].double().numpy()
+    for name in baselines.BASELINES:
+        predict = baselines.baseline_predictor(name, datamodule, env=ENV)
+        ours = predict(inputs["q"], inputs["qd"], inputs["tau"], u, phi)
+        scored = baselines.predict_baseline(name, datamodule, part="test").numpy()
+        assert ours.shape == scored.shape == (100, 7) and ours.dtype == np.float64
+        # linear: the scored inputs were standardised in float32, these in float64
+        scale = np.abs(scored).max(axis=0)
+        np.testing.assert_allclose(ours, scored, rtol=0, atol=1e-5 * scale.max(), err_msg=name)
+    assert tables.ROLLOUT_HORIZONS == closed_loop.OPEN_LOOP_HORIZONS  # the report's columns are the command's
