@@ -96,6 +96,8 @@ def run(args: argparse.Namespace) -> dict:
                 f"scenario.envs.{env}.period_s={period}",
             ]
         sweep_overrides.append("seed=0")
+    else:  # the paper's 3 seeds (the experiments default to 10): the sizes the README's figures were measured at
+        sweep_overrides.append("seed=0,1,2")
     result: dict = {
         "when": datetime.datetime.now().isoformat(timespec="seconds"),
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpu": platform.processor()},

@@ -89,9 +89,18 @@ def test_slurm_launcher_config_composes_with_the_documented_settings():
 @pytest.mark.parametrize(
     ("experiment", "params", "jobs"),
     [
-        ("table1", {"scenario": "flat,incline,all", "model": "ffnn,pgnn", "seed": "0,1,2"}, 18),
-        ("table2", {"scenario": "flat_to_incline,incline_to_flat", "model": "ffnn,pgnn", "seed": "0,1,2"}, 12),
+        ("table1", {"scenario": "flat,incline,all", "model": "ffnn,pgnn", "seed": "0,1,2,3,4,5,6,7,8,9"}, 60),
+        (
+            "table2",
+            {"scenario": "flat_to_incline,incline_to_flat", "model": "ffnn,pgnn", "seed": "0,1,2,3,4,5,6,7,8,9"},
+            40,
+        ),
         ("lambda_ablation", {"scenario": "flat,incline", "lambda_schedule": "constant,warm,cold"}, 72),
+        (
+            "baselines",
+            {"scenario": "flat,incline,all,flat_to_incline,incline_to_flat", "model": "constant,linear,rigid_body"},
+            15,
+        ),
     ],
 )
 def test_experiments_define_the_paper_sweeps(experiment, params, jobs):
@@ -104,7 +113,7 @@ def test_experiments_define_the_paper_sweeps(experiment, params, jobs):
         count *= len(str(value).split(","))
     assert count == jobs
     assert cfg.experiment_name == experiment
-    assert cfg.lambda_schedule.value == 50.0 if experiment != "lambda_ablation" else True
+    assert cfg.lambda_schedule.value == 50.0 if experiment in ("table1", "table2") else True
     assert cfg.data.batch_size == 16 and cfg.callbacks.early_stopping.patience == 20
 
 

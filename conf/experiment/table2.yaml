@@ -1,6 +1,7 @@
 # @package _global_
-# Paper Table 2: train on one plane, test on the other (12 runs), paper protocol.
-#   python -m pgnn.train -m experiment=table2 [hydra/launcher=joblib]
+# Paper Table 2: train on one plane, test on every trajectory of the other (40 runs: 10 seeds;
+# hydra.sweeper.params.seed=0,1,2 for the 12 of a 3-seed reproduction), paper protocol.
+#   python -m pgnn.train -m experiment=table2 hydra/launcher=ensemble
 defaults:
   - override /lambda_schedule: constant
   - override /hydra: experiment
@@ -14,4 +15,4 @@ hydra:
     params:
       scenario: flat_to_incline,incline_to_flat
       model: ffnn,pgnn
-      seed: 0,1,2
+      seed: 0,1,2,3,4,5,6,7,8,9
