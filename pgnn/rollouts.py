@@ -38,6 +38,7 @@ from pgnn.reporting.collect import RESULTS_FILE, ROLLOUTS_FILE, ROLLOUTS_FORMAT_
 from pgnn.sim import build_scene
 from pgnn.sim.closed_loop import (
     DIVERGENCE_THRESHOLD,
+    MEAN_KEYS,
     OPEN_LOOP_HORIZONS,
     OPEN_LOOP_STRIDE,
     Predict,
@@ -46,16 +47,6 @@ from pgnn.sim.closed_loop import (
 from pgnn.train import build_datamodule
 
 HYDRA_CONFIG = pathlib.Path(".hydra") / "config.yaml"
-# Means over trajectories where the value is defined, as pgnn.sim.closed_loop.evaluate_model averages an env's.
-_MEAN_KEYS = (
-    "tracking_rms_mm",
-    "tracking_max_mm",
-    "penetration_max_mm",
-    "penetration_integral_mm_s",
-    "reference_penetration_max_mm",
-    "reference_penetration_integral_mm_s",
-    "time_to_divergence_s",
-)
 
 
 def settings(trajectories: int | None = None) -> dict[str, Any]:
@@ -248,7 +239,7 @@ def pooled_mean(per_env: dict[str, dict]) -> dict:
         defined = [float(v) for v in values if v is not None and math.isfinite(v)]
         return sum(defined) / len(defined) if defined else None
 
-    out: dict[str, Any] = {k: mean([m[k] for m in trajs]) for k in _MEAN_KEYS}
+    out: dict[str, Any] = {k: mean([m[k] for m in trajs]) for k in MEAN_KEYS}
     out["diverged_fraction"] = mean([float(m["diverged"]) for m in trajs])
     out["blew_up_fraction"] = mean([float(m["blew_up"]) for m in trajs])
     horizons = trajs[0]["open_loop_q_rms_rad"] if trajs else {}

@@ -599,21 +599,24 @@ def _json_float(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+# The per-trajectory metrics averaged over the trajectories where they are defined.
+MEAN_KEYS = (
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "penetration_max_mm",
+    "penetration_integral_mm_s",
+    "reference_penetration_max_mm",
+    "reference_penetration_integral_mm_s",
+    "time_to_divergence_s",
+)
+
+
 def _means(per_traj: list[dict]) -> dict:
     def mean(values: list) -> float | None:
         defined = [v for v in values if v is not None and math.isfinite(v)]
         return float(np.mean(defined)) if defined else None
 
-    keys = [
-        "tracking_rms_mm",
-        "tracking_max_mm",
-        "penetration_max_mm",
-        "penetration_integral_mm_s",
-        "reference_penetration_max_mm",
-        "reference_penetration_integral_mm_s",
-        "time_to_divergence_s",
-    ]
-    out = {k: mean([m[k] for m in per_traj]) for k in keys}
+    out = {k: mean([m[k] for m in per_traj]) for k in MEAN_KEYS}
     out["diverged_fraction"] = mean([float(m["diverged"]) for m in per_traj])
     out["blew_up_fraction"] = mean([float(m["blew_up"]) for m in per_traj])
     horizons = per_traj[0]["open_loop_q_rms_rad"] if per_traj else {}
