@@ -413,6 +413,17 @@ def _member_rules(cfg: DictConfig) -> tuple[StoppingRule | None, CheckpointRule 
     return stop, ckpt
 
 
+def _adaptive_settings(schedule) -> dict | None:
+    """An adaptive λ schedule's settings for the member step (None for a schedule of the epoch alone)."""
+    kind = getattr(schedule, "adaptive", None)
+    if kind is None:
+        return None
+    names = (
+        ("start", "alpha", "update_every") if kind == "annealing" else ("start", "alpha", "temperature", "expected_rho")
+    )
+    return {"kind": kind, **{name: getattr(schedule, name) for name in names}}
+
+
 def _checkpoint_dir(m: _Member) -> pathlib.Path | None:
     if OmegaConf.select(m.cfg, "callbacks.model_checkpoint") is None:
         return None
@@ -437,6 +448,8 @@ def _fit_and_test(members: list[_Member], datamodule: ContactDataModule, t_start
                 second_order=bool(m.cfg.model.loss.second_order),
                 projection=None if projection is None else str(projection.metric),
                 projection_warm_start=0 if projection is None else int(projection.warm_start_epochs),
+                adaptive=_adaptive_settings(m.schedule) if m.cfg.model.use_penalty else None,
+                seed=m.cfg.seed if m.cfg.seed is not None else 0,
                 hparams={
                     "projection": None if projection is None else str(projection.metric),
                     "use_penalty": bool(m.cfg.model.use_penalty),

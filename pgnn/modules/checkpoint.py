@@ -63,6 +63,8 @@ def member_checkpoint(group: dict, module, k: int, members_key: str) -> dict:
         "lr_schedulers": [],
         "loops": group.get("loops"),
         "callbacks": callbacks,
+        # the member's state beyond its network and Adam (λ of an adaptive schedule, ReLoBRaLo's weights)
+        "member_buffers": {name: getattr(module, name)[k].detach().cpu().clone() for name in module.MEMBER_BUFFERS},
     }
 
 
@@ -91,6 +93,8 @@ def merge_member_checkpoints(checkpoints: list[dict], module, members_key: str) 
                 state[f"exp_avg_{stacked}"][k] = module.net.stacked_layout(stacked, adam[index]["exp_avg"])
                 state[f"exp_avg_sq_{stacked}"][k] = module.net.stacked_layout(stacked, adam[index]["exp_avg_sq"])
             state["adam_step"][k] = float(adam[0]["step"])
+            for name, value in c.get("member_buffers", {}).items():
+                state[name][k] = value
         for key in module.normaliser.state_dict():
             state[f"normaliser.{key}"] = checkpoints[0]["state_dict"][f"normaliser.{key}"].clone()
     callbacks = dict(checkpoints[0]["callbacks"])

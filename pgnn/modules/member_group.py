@@ -23,8 +23,9 @@ import lightning.pytorch as L
 import torch
 from torch import Tensor
 
+from pgnn.callbacks.lambda_schedule import Annealing
 from pgnn.modules import losses
-from pgnn.modules.member_step import TERMS, MemberStep, Variants, project
+from pgnn.modules.member_step import TERMS, MemberStep, Variants, gradient_probe, project
 from pgnn.modules.networks import MLP
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.stacked import StackedMLP
@@ -33,6 +34,10 @@ from pgnn.modules.stacked import StackedMLP
 warnings.filterwarnings("ignore", message=r"`LightningModule.configure_optimizers` returned `None`")
 
 PROJECTIONS = (None, "mass", "euclidean")
+# Per-member state beyond the network and Adam, kept in each member's checkpoint (member_buffers)
+MEMBER_BUFFERS = ("lambda_imp", "relobralo_weights", "relobralo_last", "relobralo_first")
+STATEFUL_SETTINGS = MEMBER_BUFFERS  # settings the member step updates in place
+DIAGNOSTIC_EVERY = 100  # optimiser steps between gradient probes (the cosine of ∇L_MSE and ∇L_IMP)
 
 # Adam's settings the member step implements; any other value is a different update rule.
 ADAM_FIXED = {"weight_decay": 0, "amsgrad": False, "maximize": False, "differentiable": False}
@@ -49,6 +54,9 @@ class MemberSpec:
         projection: Project the prediction onto the constraint in the forward pass: ``"mass"``
             (the mass-matrix metric, Gauss's principle), ``"euclidean"``, or None (no projection).
         projection_warm_start: Epochs trained without the projection first (HardNet's warm start).
+        adaptive: An adaptive λ (``pgnn.callbacks.lambda_schedule.Annealing`` or ``ReLoBRaLo``):
+            ``{"kind": ..., "start", "alpha", ...}``; None: λ follows the member's schedule.
+        seed: The member's seed (its ReLoBRaLo lookback draws are seeded from it).
         hparams: The member's ``hyper_parameters`` in its checkpoints (see ``DynamicsModule``).
     """
 
@@ -57,6 +65,8 @@ class MemberSpec:
     second_order: bool = False
     projection: str | None = None
     projection_warm_start: int = 0
+    adaptive: dict | None = None  # {"kind": "annealing" | "relobralo", its settings}: an adaptive λ
+    seed: int = 0  # the member's seed (ReLoBRaLo's lookback draws)
     hparams: dict = field(default_factory=dict)
 
 
@@ -95,6 +105,8 @@ class MemberGroup(L.LightningModule):
         compile_step: Compile the member step (one warning and the uncompiled step where not possible).
     """
 
+    MEMBER_BUFFERS = MEMBER_BUFFERS
+
     def __init__(
         self,
         *,
@@ -122,8 +134,12 @@ class MemberGroup(L.LightningModule):
             self.register_buffer(f"exp_avg_{name}", torch.zeros_like(p))
             self.register_buffer(f"exp_avg_sq_{name}", torch.zeros_like(p))
         self.register_buffer("adam_step", torch.zeros(self.k))  # float32, as torch.optim.Adam's step
+        # λ: set by the schedules each epoch, or the member's own (adaptive): kept in checkpoints
+        self.register_buffer("lambda_imp", torch.zeros(self.k))
+        self.register_buffer("relobralo_weights", torch.ones(self.k, 2))  # ReLoBRaLo's (w_MSE, w_IMP)
+        self.register_buffer("relobralo_last", torch.zeros(self.k, 2))  # L(t-1); 0: none yet
+        self.register_buffer("relobralo_first", torch.zeros(self.k, 2))  # L(0); 0: none yet
         # Settings come from the configs, not from checkpoints: not persistent.
-        self.register_buffer("lambda_imp", torch.zeros(self.k), persistent=False)
         self.register_buffer("use_penalty", torch.tensor([s.use_penalty for s in specs]), persistent=False)
         squared = [s.penalty == "squared_hinge" for s in specs]
         self.register_buffer("squared_hinge", torch.tensor(squared), persistent=False)
@@ -136,7 +152,31 @@ class MemberGroup(L.LightningModule):
         self.register_buffer("projects", torch.tensor(projects), persistent=False)  # the member is projected
         self.register_buffer("projected", torch.tensor(projects), persistent=False)  # and is so this epoch
         self.register_buffer("euclidean", torch.tensor([s.projection == "euclidean" for s in specs]), persistent=False)
+        kinds = [(s.adaptive or {}).get("kind") if s.use_penalty else None for s in specs]
+        for kind in kinds:
+            if kind not in (None, "annealing", "relobralo"):
+                raise ValueError(f"adaptive kind {kind!r} is not annealing or relobralo")
+        settings = [s.adaptive or {} for s in specs]
+        self.register_buffer("annealing", torch.tensor([k == "annealing" for k in kinds]), persistent=False)
+        self.register_buffer("relobralo", torch.tensor([k == "relobralo" for k in kinds]), persistent=False)
+        self.register_buffer(
+            "adaptive_alpha", torch.tensor([float(a.get("alpha", 0.0)) for a in settings]), persistent=False
+        )
+        self.register_buffer(
+            "relobralo_temperature",
+            torch.tensor([float(a.get("temperature", 1.0)) for a in settings]),
+            persistent=False,
+        )
+        self.register_buffer(
+            "lambda_start", torch.tensor([float(a.get("start", 0.0)) for a in settings]), persistent=False
+        )
+        self._anneal_every = [
+            int(a.get("update_every", 0)) if k == "annealing" else 0 for a, k in zip(settings, kinds, strict=True)
+        ]
+        self._rho = [float(a.get("expected_rho", 1.0)) for a in settings]
+        self._probe_every = min([e for e in self._anneal_every if e > 0] or [DIAGNOSTIC_EVERY])
         self.variants = Variants(
+            relobralo=any(k == "relobralo" for k in kinds),
             penalty=any(s.use_penalty for s in specs),
             squared_hinge=any(s.use_penalty and q for s, q in zip(specs, squared, strict=True)),
             second_order=any(s.second_order and (s.use_penalty or s.projection) for s in specs),
@@ -148,6 +188,7 @@ class MemberGroup(L.LightningModule):
         self._hyper: Tensor | None = None
         self._sums: dict[str, Tensor] = {}
         self._compact: Tensor | None = None
+        self._steps_done = 0
         self._bad_step: Tensor | None = None
         self._epoch_steps = 0
         self._train_rows = 0
@@ -158,15 +199,23 @@ class MemberGroup(L.LightningModule):
 
     # ---- members ------------------------------------------------------------------------------
 
-    def set_lambdas(self, values: Sequence[float]) -> None:
-        """Each member's λ for the coming steps (a host -> device copy only when one changed)."""
-        values = [float(v) for v in values]
+    def set_lambdas(self, values: Sequence[float | None]) -> None:
+        """Each member's λ for the coming steps; None keeps a member's own (an adaptive λ after its first epoch).
+
+        A host -> device copy only when a value changed.
+        """
+        values = [None if v is None else float(v) for v in values]
         if values != self._lambda_values:
-            self.lambda_imp.copy_(torch.tensor(values, dtype=self.lambda_imp.dtype))
+            given = torch.tensor([0.0 if v is None else v for v in values], dtype=self.lambda_imp.dtype)
+            keep = torch.tensor([v is None for v in values])
+            self.lambda_imp.copy_(
+                torch.where(keep.to(self.lambda_imp.device), self.lambda_imp, given.to(self.lambda_imp.device))
+            )
             self._lambda_values = values
 
     def lambdas(self) -> list[float]:
-        return list(self._lambda_values) if self._lambda_values is not None else [0.0] * self.k
+        """Each member's current λ (one device -> host copy)."""
+        return self.lambda_imp.tolist()
 
     def member_settings(self) -> dict[str, Tensor]:
         return {
@@ -177,6 +226,13 @@ class MemberGroup(L.LightningModule):
             "projected": self.projected,
             "euclidean": self.euclidean,
             "active": self.active,
+            "relobralo": self.relobralo,
+            "adaptive_alpha": self.adaptive_alpha,
+            "relobralo_temperature": self.relobralo_temperature,
+            "lambda_start": self.lambda_start,
+            "relobralo_weights": self.relobralo_weights,
+            "relobralo_last": self.relobralo_last,
+            "relobralo_first": self.relobralo_first,
         }
 
     def member_state(self, k: int) -> tuple[dict[str, Tensor], dict]:
@@ -210,6 +266,9 @@ class MemberGroup(L.LightningModule):
     def on_fit_start(self) -> None:
         self.step = MemberStep(compile=self.compile_step)
 
+    def on_train_start(self) -> None:
+        self._steps_done = int(self.adam_step.max())  # optimiser steps taken (of a resumed run too)
+
     def on_train_epoch_start(self) -> None:
         self._train_rows = 0
         self._epoch_steps = 0
@@ -239,12 +298,18 @@ class MemberGroup(L.LightningModule):
         A block holds several minibatches so that Lightning's per-step bookkeeping runs once per
         block; the sequence of minibatches and updates is the same as feeding them one by one.
         Only this epoch's ``_compaction`` of the members is stepped (all of them until some stop).
+        Every ``_probe_every`` steps a gradient probe measures ∇L_MSE against ∇L_IMP (the cosine,
+        and the annealing members' λ update) before the step.
         """
-        settings = self.member_settings()
+        full_settings = self.member_settings()
+        settings = dict(full_settings)
         params = [getattr(self.net, name) for name in self._names]
         exp_avgs = [getattr(self, f"exp_avg_{name}") for name in self._names]
         exp_avg_sqs = [getattr(self, f"exp_avg_sq_{name}") for name in self._names]
         steps = self.adam_step
+        rows = block["x"].shape[1]
+        n_steps = -(-rows // self.batch_size)
+        rho = self._lookback_draws(block_idx, n_steps) if self.variants.relobralo else None
         chosen = self._compact
         if chosen is not None:  # copies of the chosen members' slices, written back after the block
             block = {k: v.index_select(0, chosen) for k, v in block.items()}
@@ -252,15 +317,19 @@ class MemberGroup(L.LightningModule):
             full = (params, exp_avgs, exp_avg_sqs, [steps])
             params, exp_avgs, exp_avg_sqs = ([t.detach().index_select(0, chosen) for t in ts] for ts in full[:3])
             steps = steps.index_select(0, chosen)
+            rho = rho.index_select(1, chosen) if rho is not None else None
         hyper = self._hyper_tensor()
         y_mean, y_std = self.normaliser.y_mean, self.normaliser.y_std
-        rows = block["x"].shape[1]
         collected: dict[str, list[Tensor]] = {key: [] for key in TERMS}
         sizes = []
-        for start in range(0, rows, self.batch_size):
+        for i, start in enumerate(range(0, rows, self.batch_size)):
             batch = {k: v[:, start : start + self.batch_size].contiguous() for k, v in block.items()}
             n = batch["x"].shape[1]
-            args = (params, exp_avgs, exp_avg_sqs, steps, hyper, batch, settings)
+            step_settings = settings if rho is None else {**settings, "rho": rho[i]}
+            self._steps_done += 1
+            if self.variants.penalty and self._steps_done % self._probe_every == 0:
+                self._probe(params, batch, step_settings, chosen)
+            args = (params, exp_avgs, exp_avg_sqs, steps, hyper, batch, step_settings)
             terms = self.step(*args, y_mean, y_std, self.variants, rows=n)
             for key in TERMS:
                 collected[key].append(terms[key])
@@ -272,6 +341,8 @@ class MemberGroup(L.LightningModule):
                 for targets, sources in zip(full, (params, exp_avgs, exp_avg_sqs, [steps]), strict=True):
                     for target, source in zip(targets, sources, strict=True):
                         target.index_copy_(0, chosen, source)
+                for key in STATEFUL_SETTINGS:
+                    full_settings[key].index_copy_(0, chosen, settings[key])
             for key, values in stacked.items():
                 stacked[key] = values.new_zeros(values.shape[0], self.k).index_copy_(1, chosen, values)
             active = self.active
@@ -281,6 +352,47 @@ class MemberGroup(L.LightningModule):
         self._train_rows += rows
         self._flag_non_finite(stacked["loss"], active)
         self._epoch_steps += len(sizes)
+
+    def _lookback_draws(self, block_idx: int, n_steps: int) -> Tensor:
+        """(steps, K) ReLoBRaLo's Bernoulli(E[ρ]) draws of this block, each member's from its own seed.
+
+        Seeded by (member seed, epoch, block), so a member draws what it would alone, and a resumed
+        run what an uninterrupted one would.
+        """
+        draws = []
+        for spec, p in zip(self.specs, self._rho, strict=True):
+            g = torch.Generator().manual_seed(hash((spec.seed, self.current_epoch, block_idx)) % (2**63))
+            draws.append(torch.bernoulli(torch.full((n_steps,), p), generator=g))
+        return torch.stack(draws, dim=1).to(self.lambda_imp.device)
+
+    def _probe(self, params: list[Tensor], batch: dict[str, Tensor], settings: dict[str, Tensor], chosen) -> None:
+        """∇L_MSE and ∇L_IMP of every stepped member on this minibatch: their cosine (logged per epoch)
+        and the annealing update of the annealing members' λ (``Annealing.update``), on the device.
+
+        ``settings`` are the stepped members' (all, or this epoch's ``chosen``); their λ is updated.
+        """
+        stats = gradient_probe(params, batch, settings, self.normaliser.y_mean, self.normaliser.y_std, self.variants)
+        valid = (stats["grad_mean_imp"] > 0) & settings["active"] & settings["use_penalty"]
+        cosine = torch.where(valid, stats["cosine"], torch.zeros_like(stats["cosine"]))
+        count = valid.to(cosine.dtype)
+        if chosen is not None:
+            cosine, count = (v.new_zeros(self.k).index_copy_(0, chosen, v) for v in (cosine, count))
+        self._add("probe/cosine", cosine)
+        self._add("probe/count", count)
+        due = [every > 0 and self._steps_done % every == 0 for every in self._anneal_every]
+        if any(due):
+            due = torch.tensor(due, device=valid.device)
+            if chosen is not None:
+                due = due.index_select(0, chosen)
+            annealing = self.annealing if chosen is None else self.annealing.index_select(0, chosen)
+            lam = settings["lambda_imp"]
+            updated = Annealing.update(
+                lam,
+                grad_max_mse=stats["grad_max_mse"],
+                grad_mean_imp=stats["grad_mean_imp"],
+                alpha=settings["adaptive_alpha"],
+            )
+            lam.copy_(torch.where(due & annealing & settings["active"], updated, lam))
 
     def _hyper_tensor(self) -> Tensor:
         if self._hyper is None or self._hyper.device != self.adam_step.device:
@@ -307,11 +419,16 @@ class MemberGroup(L.LightningModule):
         bad = self._bad_step.tolist() if self._bad_step is not None else [-1] * self.k
         self._bad_step = None
         lambdas = self.lambdas()
+        probes = self._take("probe/")
+        cosines = (probes["cosine"] / probes["count"].clamp(min=1)).tolist() if probes else [None] * self.k
+        counted = probes["count"].tolist() if probes else [0] * self.k
         metrics = []
         for k, spec in enumerate(self.specs):
             m = {"train/mse": means["mse"][k], "train/loss": means["loss"][k]} if means else {}
             if spec.use_penalty and means:
                 m.update({"train/l_imp": means["l_imp"][k], "train/lambda": lambdas[k]})
+                if counted[k]:  # mean over this epoch's probes where L_IMP was active
+                    m["train/grad_cosine"] = cosines[k]
             metrics.append(m)
         return metrics, [b if b >= 0 else None for b in bad]
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value
 
+from pgnn.callbacks.lambda_schedule import ReLoBRaLo
 from pgnn.modules import losses
 from pgnn.modules.stacked import stacked_forward
 
@@ -48,6 +49,7 @@ class Variants:
     squared_hinge: bool  # some member uses the squared hinge
     second_order: bool  # some member includes uᵀ J̇_c q̇
     projection: bool = False  # some member projects its prediction onto the constraint
+    relobralo: bool = False  # some member balances λ with ReLoBRaLo (updated in the step)
 
 
 def loss_terms(
@@ -111,6 +113,70 @@ def project(
     return torch.where(members["projected"].view(-1, 1, 1), (projected - y_mean) / y_std, pred)
 
 
+def gradient_probe(
+    params: list[Tensor],
+    batch: dict[str, Tensor],
+    members: dict[str, Tensor],
+    y_mean: Tensor,
+    y_std: Tensor,
+    variants: Variants,
+) -> dict[str, Tensor]:
+    """∇θ L_MSE and ∇θ L_IMP of each member on its minibatch, without a step: ``(K,)`` each of
+
+    ``grad_max_mse`` (max over the member's weights of |∇L_MSE|), ``grad_mean_imp`` (mean of
+    |∇L_IMP|; 0 where L_IMP is inactive on the batch) and ``cosine`` (between the two gradients,
+    the gradient conflict adaptive weighting is about). Run every ``DIAGNOSTIC_EVERY`` steps
+    (two backward passes), uncompiled.
+    """
+
+    def term(name: str):
+        def f(ps: list[Tensor]) -> Tensor:
+            return loss_terms(stacked_forward(ps, batch["x"]), batch, members, y_mean, y_std, variants)[name].sum()
+
+        return f
+
+    with torch.enable_grad():
+        g_mse = torch.func.grad(term("mse"))(params)
+        g_imp = torch.func.grad(term("l_imp"))(params)
+    k = params[0].shape[0]
+    count = sum(g[0].numel() for g in g_mse)
+    grad_max = torch.stack([g.abs().reshape(k, -1).amax(1) for g in g_mse]).amax(0)
+    grad_mean = torch.stack([g.abs().reshape(k, -1).sum(1) for g in g_imp]).sum(0) / count
+    dot = torch.stack([(a * b).reshape(k, -1).sum(1) for a, b in zip(g_mse, g_imp, strict=True)]).sum(0)
+    norm_mse = torch.stack([(a * a).reshape(k, -1).sum(1) for a in g_mse]).sum(0).sqrt()
+    norm_imp = torch.stack([(b * b).reshape(k, -1).sum(1) for b in g_imp]).sum(0).sqrt()
+    cosine = dot / (norm_mse * norm_imp).clamp(min=torch.finfo(dot.dtype).tiny)
+    return {"grad_max_mse": grad_max.detach(), "grad_mean_imp": grad_mean.detach(), "cosine": cosine.detach()}
+
+
+def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None:
+    """ReLoBRaLo members' weights and λ after this step's losses (``ReLoBRaLo.update``), in place.
+
+    The first step with L_IMP > 0 sets the reference L(0) (and L(t−1)); steps with L_IMP = 0 leave
+    the state as it is; λ = ``lambda_start`` · w_IMP / w_MSE.
+    """
+    losses_now = torch.stack([terms["mse"], terms["l_imp"]], dim=-1).detach()
+    weights, last, first = members["relobralo_weights"], members["relobralo_last"], members["relobralo_first"]
+    balancing = members["relobralo"] & members["active"] & (losses_now[:, 1] > 0)
+    started = first[:, 1] > 0
+    begin = balancing & ~started
+    update = balancing & started & (last[:, 1] > 0)
+    new = ReLoBRaLo.update(
+        weights,
+        losses=losses_now,
+        last=torch.where(last > 0, last, torch.ones_like(last)),
+        first=torch.where(first > 0, first, torch.ones_like(first)),
+        rho=members["rho"],
+        alpha=members["adaptive_alpha"].unsqueeze(-1),
+        temperature=members["relobralo_temperature"].unsqueeze(-1),
+    )
+    weights.copy_(torch.where(update.unsqueeze(-1), new, weights))
+    last.copy_(torch.where((update | begin).unsqueeze(-1), losses_now, last))
+    first.copy_(torch.where(begin.unsqueeze(-1), losses_now, first))
+    ratio = members["lambda_start"] * weights[:, 1] / weights[:, 0]
+    members["lambda_imp"].copy_(torch.where(members["relobralo"], ratio, members["lambda_imp"]))
+
+
 def member_step(
     params: list[Tensor],
     exp_avgs: list[Tensor],
@@ -141,6 +207,8 @@ def member_step(
         return terms["loss"].sum(), terms  # members' gradients stay independent under the sum
 
     grads, (_, terms) = grad_and_value(total, has_aux=True)(params)
+    if variants.relobralo:
+        relobralo_step(terms, members)
     lr, beta1, beta2, eps = hyper.unbind()
     active = members["active"]
     t = steps + active.to(steps.dtype)

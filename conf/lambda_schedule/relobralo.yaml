@@ -1,0 +1,9 @@
+# ReLoBRaLo (Bischof & Kraus 2021): relative loss balancing with random lookback, updated every
+# step; λ = start · w_IMP / w_MSE (pgnn/callbacks/lambda_schedule.py: ReLoBRaLo). Defaults of the
+# authors' code. Adaptive: λ and the weights are the run's own state.
+name: relobralo
+_target_: pgnn.callbacks.lambda_schedule.ReLoBRaLo
+start: ${lambda_imp}
+alpha: 0.999        # weight of the history against the last step's balance
+temperature: 0.1    # softmax temperature T
+expected_rho: 0.99  # E[ρ]: probability of keeping the history rather than looking back to L(0)
