@@ -37,7 +37,7 @@ PROJECTIONS = (None, "mass", "euclidean")
 # Per-member state beyond the network and Adam, kept in each member's checkpoint (member_buffers)
 MEMBER_BUFFERS = ("lambda_imp", "relobralo_weights", "relobralo_last", "relobralo_first")
 STATEFUL_SETTINGS = MEMBER_BUFFERS  # settings the member step updates in place
-DIAGNOSTIC_EVERY = 100  # optimiser steps between gradient probes (the cosine of ∇L_MSE and ∇L_IMP)
+DIAGNOSTIC_EVERY = 500  # optimiser steps between gradient probes (cosine of ∇L_MSE and ∇L_IMP; 2 extra backward passes)
 
 # Adam's settings the member step implements; any other value is a different update rule.
 ADAM_FIXED = {"weight_decay": 0, "amsgrad": False, "maximize": False, "differentiable": False}
