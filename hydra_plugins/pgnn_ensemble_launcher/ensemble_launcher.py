@@ -6,7 +6,9 @@ The launcher composes every job's config as Hydra's basic launcher does, puts th
 ``pgnn.train.member_group_key`` agree (and whose ``hydra.job.env_set`` and ``hydra.callbacks``
 agree: they apply to a whole process) into one group of at most ``max_members``, and trains each
 group with ``pgnn.train.train_members`` in one process: up to ``n_jobs`` local processes at once
-(``executor: local``), or one submitit job per group (``executor: submitit``).
+(``executor: local``), or one submitit job per group (``executor: submitit``). A group whose work
+(members × training samples) alone exceeds a process's fair share is split in halves, and groups
+start heaviest first, so the processes end close together (``_balance``).
 
 A job keeps what the basic launcher gives it: its directory, ``.hydra/{config,hydra,overrides}.yaml``
 (written as ``hydra.core.utils.run_job`` writes them, by the process that trains the group, when the
@@ -181,7 +183,11 @@ class EnsembleLauncher(Launcher):
             else:
                 log.info(f"\t#{job.num} : {line}")
                 to_train.append(job)
-        groups = _make_groups(to_train, self.max_members)
+        groups = _balance(
+            _make_groups(to_train, self.max_members),
+            self._processes(len(to_train)),
+            lambda job: _samples_per_epoch(job.config),
+        )
         for group in groups:
             members = ", ".join(f"#{job.num}" for job in group.jobs)
             log.info(f"\tgroup {group.number} ({len(group.jobs)} members): {members}")
@@ -485,6 +491,44 @@ def _configure_group_logging(configs: list[DictConfig]) -> None:
                 if name in (logger.get("handlers") or []):
                     logger["handlers"].append(f"{name}_job{n}")
     configure_log(OmegaConf.create(merged), configs[0].hydra.verbose)
+
+
+def _samples_per_epoch(config: DictConfig) -> float:
+    """A job's training work per epoch, in recorded samples of its training environments (all splits alike)."""
+    total = 0.0
+    for name in OmegaConf.select(config, "scenario.train") or []:
+        env = config.scenario.envs[name]
+        total += float(env.n_trajectories) * float(env.period_s) * float(env.sim.record_hz)
+    return total
+
+
+def _balance(groups: list[_Group], processes: int, work) -> list[_Group]:
+    """Groups for ``processes`` processes: the heaviest split in halves while it alone outweighs
+    a process's fair share, then heaviest first (longest-processing-time scheduling: a pool that
+    takes them in this order ends close to the fair share).
+
+    Args:
+        groups: From ``_make_groups``.
+        processes: Processes that take groups at once.
+        work: ``_Job -> float``, a job's work per epoch (members of a group share the data, so a
+            group's work is its members' sum).
+    """
+
+    def weight(group: _Group) -> float:
+        return sum(work(job) for job in group.jobs)
+
+    groups = list(groups)
+    if processes > 1:
+        while True:
+            fair = sum(weight(g) for g in groups) / processes
+            heaviest = max(groups, key=weight, default=None)
+            if heaviest is None or len(heaviest.jobs) < 2 or weight(heaviest) <= fair * (1 + 1e-9):
+                break
+            half = (len(heaviest.jobs) + 1) // 2
+            at = groups.index(heaviest)
+            groups[at : at + 1] = [_Group(0, heaviest.jobs[:half]), _Group(0, heaviest.jobs[half:])]
+    ordered = sorted(groups, key=weight, reverse=True)  # stable: sweep order among equals
+    return [_Group(number, g.jobs) for number, g in enumerate(ordered)]
 
 
 def _make_groups(jobs: list[_Job], max_members: int) -> list[_Group]:
