@@ -219,22 +219,13 @@ def test_group_workers_stop_training_when_the_launcher_is_killed(tmp_path, data_
         _assert_sweep_died_with_main(tree, out, workers, quiet_s=1.0)
 
 
-def test_groups_are_balanced_over_the_processes_heaviest_first():
-    # Table 1's shape: 'all' trains on 3 envs (work 3 per member), flat and incline on one (1)
-    key = {n: ("all" if n < 6 else "flat" if n < 12 else "incline", "") for n in range(18)}
+def test_groups_start_heaviest_first():
+    # Table 1's shape: 'all' trains on 3 envs (3x the samples of flat or incline)
+    key = {n: ("flat" if n < 6 else "all" if n < 12 else "incline", "") for n in range(18)}
     jobs = [ensemble_launcher._Job(n, None, None, key[n], None, None) for n in range(18)]
     work = {"all": 3.0, "flat": 1.0, "incline": 1.0}
-    groups = ensemble_launcher._balance(
-        ensemble_launcher._make_groups(jobs, max_members=128), 2, lambda job: work[job.group_key[0]]
+    groups = ensemble_launcher._heaviest_first(
+        ensemble_launcher._make_groups(jobs, max_members=128), lambda g: work[g.jobs[0].group_key[0]]
     )
-    # 'all' (18 of 30 units) outweighs a process's 15: halves of 9, then the 6-unit groups
-    assert [[job.num for job in g.jobs] for g in groups] == [
-        [0, 1, 2],
-        [3, 4, 5],
-        [6, 7, 8, 9, 10, 11],
-        [12, 13, 14, 15, 16, 17],
-    ]
-    assert [g.number for g in groups] == [0, 1, 2, 3]
-    # one process: nothing to balance, heaviest first
-    alone = ensemble_launcher._balance(ensemble_launcher._make_groups(jobs, 128), 1, lambda j: work[j.group_key[0]])
-    assert [len(g.jobs) for g in alone] == [6, 6, 6] and alone[0].jobs[0].num == 0
+    assert [[job.num for job in g.jobs] for g in groups] == [list(range(6, 12)), list(range(6)), list(range(12, 18))]
+    assert [g.number for g in groups] == [0, 1, 2]

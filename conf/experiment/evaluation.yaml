@@ -3,7 +3,7 @@
 # protocols (conf/protocol: paper = early stopping with patience 20, budget = a fixed 200 epochs)
 # on 5 folds of the trajectory split (data.split_seed 0-4: disjoint test sets of the trained-on
 # envs), 3 training seeds each: 5 x 2 x 2 x 5 x 3 = 300 runs (50 groups of 6 members with
-# hydra/launcher=ensemble). Trim with e.g. hydra.sweeper.params.seed=0.
+# hydra/launcher=ensemble). Trim with e.g. seed=0.
 #   python -m pgnn.train -m experiment=evaluation [hydra/launcher=ensemble]
 defaults:
   - override /lambda_schedule: constant

@@ -1,6 +1,6 @@
 # @package _global_
 # Paper Table 2: train on one plane, test on every trajectory of the other (40 runs: 10 seeds;
-# hydra.sweeper.params.seed=0,1,2 for the 12 of a 3-seed reproduction), paper protocol.
+# seed=0,1,2 for the 12 of a 3-seed reproduction), paper protocol.
 #   python -m pgnn.train -m experiment=table2 hydra/launcher=ensemble
 defaults:
   - override /lambda_schedule: constant

@@ -6,9 +6,8 @@ The launcher composes every job's config as Hydra's basic launcher does, puts th
 ``pgnn.train.member_group_key`` agree (and whose ``hydra.job.env_set`` and ``hydra.callbacks``
 agree: they apply to a whole process) into one group of at most ``max_members``, and trains each
 group with ``pgnn.train.train_members`` in one process: up to ``n_jobs`` local processes at once
-(``executor: local``), or one submitit job per group (``executor: submitit``). A group whose work
-(members × training samples) alone exceeds a process's fair share is split in halves, and groups
-start heaviest first, so the processes end close together (``_balance``).
+(``executor: local``), or one submitit job per group (``executor: submitit``). Groups start
+heaviest first (the most training samples per epoch), so the processes end close together.
 
 A job keeps what the basic launcher gives it: its directory, ``.hydra/{config,hydra,overrides}.yaml``
 (written as ``hydra.core.utils.run_job`` writes them, by the process that trains the group, when the
@@ -183,10 +182,8 @@ class EnsembleLauncher(Launcher):
             else:
                 log.info(f"\t#{job.num} : {line}")
                 to_train.append(job)
-        groups = _balance(
-            _make_groups(to_train, self.max_members),
-            self._processes(len(to_train)),
-            lambda job: _samples_per_epoch(job.config),
+        groups = _heaviest_first(
+            _make_groups(to_train, self.max_members), lambda group: _samples_per_epoch(group.jobs[0].config)
         )
         for group in groups:
             members = ", ".join(f"#{job.num}" for job in group.jobs)
@@ -502,32 +499,21 @@ def _samples_per_epoch(config: DictConfig) -> float:
     return total
 
 
-def _balance(groups: list[_Group], processes: int, work) -> list[_Group]:
-    """Groups for ``processes`` processes: the heaviest split in halves while it alone outweighs
-    a process's fair share, then heaviest first (longest-processing-time scheduling: a pool that
-    takes them in this order ends close to the fair share).
+def _heaviest_first(groups: list[_Group], work) -> list[_Group]:
+    """Groups in the order a pool should start them: the longest first (longest-processing-time
+    scheduling), renumbered; sweep order among equals.
+
+    A group's time is its epochs times its steps per epoch, and a step of K stacked members costs
+    little more than one member's at these sizes (0.85 s against 0.5 s an epoch for K = 6 and 1 on
+    the flat plane), so the work of a group is its data's samples per epoch, not times its members.
+    Splitting a group over two processes does not pay for the same reason: measured on Table 1 with
+    2 processes, 'all' split into two groups of 3 took as long as the group of 6 and held both.
 
     Args:
         groups: From ``_make_groups``.
-        processes: Processes that take groups at once.
-        work: ``_Job -> float``, a job's work per epoch (members of a group share the data, so a
-            group's work is its members' sum).
+        work: ``_Group -> float``, its training samples per epoch.
     """
-
-    def weight(group: _Group) -> float:
-        return sum(work(job) for job in group.jobs)
-
-    groups = list(groups)
-    if processes > 1:
-        while True:
-            fair = sum(weight(g) for g in groups) / processes
-            heaviest = max(groups, key=weight, default=None)
-            if heaviest is None or len(heaviest.jobs) < 2 or weight(heaviest) <= fair * (1 + 1e-9):
-                break
-            half = (len(heaviest.jobs) + 1) // 2
-            at = groups.index(heaviest)
-            groups[at : at + 1] = [_Group(0, heaviest.jobs[:half]), _Group(0, heaviest.jobs[half:])]
-    ordered = sorted(groups, key=weight, reverse=True)  # stable: sweep order among equals
+    ordered = sorted(groups, key=work, reverse=True)  # stable
     return [_Group(number, g.jobs) for number, g in enumerate(ordered)]
 
 
