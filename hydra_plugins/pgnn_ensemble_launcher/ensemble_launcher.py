@@ -504,8 +504,9 @@ def _heaviest_first(groups: list[_Group], work) -> list[_Group]:
     scheduling), renumbered; sweep order among equals.
 
     A group's time is its epochs times its steps per epoch, and a step of K stacked members costs
-    little more than one member's at these sizes (0.85 s against 0.5 s an epoch for K = 6 and 1 on
-    the flat plane), so the work of a group is its data's samples per epoch, not times its members.
+    far less than K members' (``python -m pgnn.bench``, flat plane: 0.20 ms a step for one run,
+    0.38 ms for 6 members), so the work of a group is its data's samples per epoch, not times its
+    members.
     Splitting a group over two processes does not pay for the same reason: measured on Table 1 with
     2 processes, 'all' split into two groups of 3 took as long as the group of 6 and held both.
 
