@@ -155,7 +155,8 @@ def test_stopped_members_no_longer_change_and_lambda_changes_need_no_recompilati
     group.training_step(block, 0)
     for net, optimiser, rows, variant in zip(nets, optimisers, data, VARIANTS, strict=True):
         _reference_steps(net, optimiser, rows, variant)
-    frozen = {k: v.clone() for k, v in group.state_dict().items() if not k.startswith("normaliser")}
+    # λ is set by this test below (as the schedules set it), so it is not among what must stay
+    frozen = {k: v.clone() for k, v in group.state_dict().items() if not k.startswith(("normaliser", "lambda_imp"))}
     stopped = [1, 3, 4]
     group.active.copy_(torch.tensor([k not in stopped for k in range(len(VARIANTS))]))
     group.on_train_epoch_start()  # the next epoch steps the 2 active members only (a graph of 2)
@@ -177,7 +178,8 @@ def test_stopped_members_no_longer_change_and_lambda_changes_need_no_recompilati
     for key, before in frozen.items():  # parameters, Adam moments, step count of the stopped: exactly kept
         for k in stopped:
             assert torch.equal(group.state_dict()[key][k], before[k]), (key, k)
-        assert not torch.equal(group.state_dict()[key][0], before[0]), key
+        if key.startswith(("net.", "exp_avg", "adam_step")):  # the active member's weights and Adam moved
+            assert not torch.equal(group.state_dict()[key][0], before[0]), key
 
 
 def test_member_batches_are_the_single_runs_batches():

@@ -1,5 +1,5 @@
 # ReLoBRaLo (Bischof & Kraus 2021): relative loss balancing with random lookback, updated every
-# step; λ = start · w_IMP / w_MSE (pgnn/callbacks/lambda_schedule.py: ReLoBRaLo). Defaults of the
+# step; loss = w_MSE · L_MSE + start · w_IMP · L_IMP (pgnn/callbacks/lambda_schedule.py: ReLoBRaLo). Defaults of the
 # authors' code. Adaptive: λ and the weights are the run's own state.
 name: relobralo
 _target_: pgnn.callbacks.lambda_schedule.ReLoBRaLo

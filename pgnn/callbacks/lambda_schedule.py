@@ -113,9 +113,9 @@ class ReLoBRaLo:
     For the m = 2 terms (L_MSE, L_IMP) at every step t, with
     bal(t, t') = m · softmax_i(L_i(t) / (T · L_i(t'))):
     w(t) = α (ρ w(t−1) + (1 − ρ) bal(t, 0)) + (1 − α) bal(t, t−1), ρ ~ Bernoulli(E[ρ]).
-    The loss is L_MSE + λ · L_IMP with λ = ``start`` · w_IMP / w_MSE: the weights set the balance,
-    ``start`` (``lambda_imp``) the scale (ReLoBRaLo itself weights both terms and has no scale; with
-    Adam, which ignores the loss's overall scale, only the ratio matters). Steps where L_IMP is 0
+    The loss is w_MSE · L_MSE + λ · L_IMP with λ = ``start`` · w_IMP: the weights multiply both terms
+    as published, ``start`` (``lambda_imp``) scales L_IMP (ReLoBRaLo itself has no scale). Logged λ
+    is ``start`` · w_IMP. Steps where L_IMP is 0
     now or at the lookback (no violating contact sample) leave the weights as they are; the first
     step with L_IMP > 0 is the reference L(0).
     """

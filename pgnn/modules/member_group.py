@@ -35,7 +35,7 @@ warnings.filterwarnings("ignore", message=r"`LightningModule.configure_optimizer
 
 PROJECTIONS = (None, "mass", "euclidean")
 # Per-member state beyond the network and Adam, kept in each member's checkpoint (member_buffers)
-MEMBER_BUFFERS = ("lambda_imp", "relobralo_weights", "relobralo_last", "relobralo_first")
+MEMBER_BUFFERS = ("lambda_imp", "mse_weight", "relobralo_weights", "relobralo_last", "relobralo_first")
 STATEFUL_SETTINGS = MEMBER_BUFFERS  # settings the member step updates in place
 DIAGNOSTIC_EVERY = 500  # optimiser steps between gradient probes (cosine of ∇L_MSE and ∇L_IMP; 2 extra backward passes)
 
@@ -137,6 +137,7 @@ class MemberGroup(L.LightningModule):
         # λ: set by the schedules each epoch, or the member's own (adaptive): kept in checkpoints
         self.register_buffer("lambda_imp", torch.zeros(self.k))
         self.register_buffer("relobralo_weights", torch.ones(self.k, 2))  # ReLoBRaLo's (w_MSE, w_IMP)
+        self.register_buffer("mse_weight", torch.ones(self.k))  # w_MSE of a ReLoBRaLo member, else 1
         self.register_buffer("relobralo_last", torch.zeros(self.k, 2))  # L(t-1); 0: none yet
         self.register_buffer("relobralo_first", torch.zeros(self.k, 2))  # L(0); 0: none yet
         # Settings come from the configs, not from checkpoints: not persistent.
@@ -230,6 +231,7 @@ class MemberGroup(L.LightningModule):
             "adaptive_alpha": self.adaptive_alpha,
             "relobralo_temperature": self.relobralo_temperature,
             "lambda_start": self.lambda_start,
+            "mse_weight": self.mse_weight,
             "relobralo_weights": self.relobralo_weights,
             "relobralo_last": self.relobralo_last,
             "relobralo_first": self.relobralo_first,

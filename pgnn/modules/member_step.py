@@ -91,6 +91,8 @@ def loss_terms(
         l_imp = torch.where(members["squared_hinge"], squared, l_imp)
     # where, not λ·0: an FFNN member's loss is its MSE alone
     penalised = torch.where(members["use_penalty"], members["lambda_imp"] * l_imp, torch.zeros_like(l_imp))
+    if variants.relobralo:  # ReLoBRaLo weights the MSE too (1 for every other member)
+        return {"mse": mse, "l_imp": l_imp, "loss": members["mse_weight"] * mse + penalised}
     return {"mse": mse, "l_imp": l_imp, "loss": mse + penalised}
 
 
@@ -153,7 +155,9 @@ def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None
     """ReLoBRaLo members' weights and λ after this step's losses (``ReLoBRaLo.update``), in place.
 
     The first step with L_IMP > 0 sets the reference L(0) (and L(t−1)); steps with L_IMP = 0 leave
-    the state as it is; λ = ``lambda_start`` · w_IMP / w_MSE.
+    the state as it is. The loss is then w_MSE · L_MSE + λ · L_IMP with λ = ``lambda_start`` · w_IMP
+    (``mse_weight`` = w_MSE): the weights as published multiply both terms. (λ = start · w_IMP / w_MSE
+    instead blew up when w_MSE neared 0: a 45° run's loss became infinite at epoch 20.)
     """
     losses_now = torch.stack([terms["mse"], terms["l_imp"]], dim=-1).detach()
     weights, last, first = members["relobralo_weights"], members["relobralo_last"], members["relobralo_first"]
@@ -173,8 +177,9 @@ def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None
     weights.copy_(torch.where(update.unsqueeze(-1), new, weights))
     last.copy_(torch.where((update | begin).unsqueeze(-1), losses_now, last))
     first.copy_(torch.where(begin.unsqueeze(-1), losses_now, first))
-    ratio = members["lambda_start"] * weights[:, 1] / weights[:, 0]
-    members["lambda_imp"].copy_(torch.where(members["relobralo"], ratio, members["lambda_imp"]))
+    members["mse_weight"].copy_(torch.where(members["relobralo"], weights[:, 0], members["mse_weight"]))
+    scaled = members["lambda_start"] * weights[:, 1]
+    members["lambda_imp"].copy_(torch.where(members["relobralo"], scaled, members["lambda_imp"]))
 
 
 def member_step(
