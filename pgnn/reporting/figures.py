@@ -119,10 +119,11 @@ def schedule_series(cells: list[Cell], scenario: str) -> dict[str, list[tuple[fl
 
 
 def schedule_magnitude(schedule: str) -> tuple[str, float]:
-    """``constant(value=50.0)`` -> ``('constant', 50.0)``; the λ a schedule settles at (``floor`` or ``value``)."""
+    """``constant(value=50.0)`` -> ``('constant', 50.0)``; the λ a schedule settles at (``floor`` or ``value``),
+    or for an adaptive schedule (annealing, relobralo) the λ it starts at (``start``)."""
     name, _, inner = schedule.partition("(")
     params = dict(p.split("=", 1) for p in inner.rstrip(")").split(", ") if "=" in p)
-    for key in ("value", "floor"):
+    for key in ("value", "floor", "start"):
         if key in params:
             return name, float(params[key])
     return name, float("nan")
