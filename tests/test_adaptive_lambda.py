@@ -6,8 +6,7 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize
-from hydra.core.hydra_config import HydraConfig
+from test_train import make_cfg as train_cfg
 
 import pgnn.train as train_mod
 from pgnn.callbacks.lambda_schedule import Annealing, ReLoBRaLo
@@ -83,21 +82,7 @@ ADAPTIVE = [
 
 def make_cfg(out, data_dir, *overrides):
     """A tiny 45° plane run (10 one-second trajectories), 2 epochs unless overridden."""
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(
-            "train",
-            overrides=[
-                f"paths.data_dir={data_dir}",
-                f"paths.output_dir={out}",
-                f"output_dir={out}",
-                "trainer.max_epochs=2",
-                *INCLINE,
-                *overrides,
-            ],
-            return_hydra_config=True,
-        )
-    HydraConfig().set_config(cfg)
-    return cfg
+    return train_cfg(out, data_dir, *overrides, tiny=tuple(INCLINE))
 
 
 def run(out, data_dir, *overrides):

@@ -23,7 +23,8 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 TINY_ENV = ["scenario.envs.flat_horizontal.n_trajectories=10", "scenario.envs.flat_horizontal.period_s=1"]
 
 
-def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str):
+def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str, tiny: tuple[str, ...] = tuple(TINY_ENV)):
+    """The train config of a tiny 2-epoch run into ``out`` (``tiny``: the overrides that make the data small)."""
     with initialize(version_base="1.3", config_path="../conf"):
         cfg = compose(
             "train",
@@ -32,7 +33,7 @@ def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str):
                 f"paths.output_dir={out}",
                 f"output_dir={out}",
                 "trainer.max_epochs=2",
-                *TINY_ENV,
+                *tiny,
                 *overrides,
             ],
             return_hydra_config=True,
