@@ -66,24 +66,19 @@ class StackedMLP(nn.Module):
     @torch.no_grad()
     def member_state_dict(self, k: int) -> dict[str, Tensor]:
         """Member ``k``'s weights as ``MLP.state_dict()`` keys and layouts (``layers.<j>.weight: (out, in)``)."""
-        return {key: value for i in range(self.n_layers) for key, value in self._mlp_entries(i, k).items()}
-
-    def _mlp_entries(self, i: int, k: int) -> dict[str, Tensor]:
-        j = 2 * i  # Linear, ReLU, Linear, ... in MLP.layers
         return {
-            f"layers.{j}.weight": getattr(self, f"weight{i}")[k].t().contiguous().clone(),
-            f"layers.{j}.bias": getattr(self, f"bias{i}")[k, 0].clone(),
+            mlp: self.member_layout(stacked, getattr(self, stacked)[k]).clone()
+            for stacked, mlp in self.member_parameter_names()
         }
 
     @torch.no_grad()
     def load_member_state_dict(self, k: int, state: dict[str, Tensor]) -> None:
         """Set member ``k`` from an ``MLP.state_dict()`` (as ``member_state_dict`` returns)."""
-        expected = {f"layers.{2 * i}.{kind}" for i in range(self.n_layers) for kind in ("weight", "bias")}
-        if set(state) != expected:
-            raise ValueError(f"member state has keys {sorted(state)}, expected {sorted(expected)}")
-        for i in range(self.n_layers):
-            getattr(self, f"weight{i}")[k].copy_(state[f"layers.{2 * i}.weight"].t())
-            getattr(self, f"bias{i}")[k, 0].copy_(state[f"layers.{2 * i}.bias"])
+        names = self.member_parameter_names()
+        if set(state) != {mlp for _, mlp in names}:
+            raise ValueError(f"member state has keys {sorted(state)}, expected {sorted(mlp for _, mlp in names)}")
+        for stacked, mlp in names:
+            getattr(self, stacked)[k].copy_(self.stacked_layout(stacked, state[mlp]))
 
     def member_parameter_names(self) -> list[tuple[str, str]]:
         """(stacked parameter name, MLP parameter name) in ``MLP.parameters()`` order."""
