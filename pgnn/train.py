@@ -218,6 +218,8 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
         split_seed=cfg.data.split_seed,
         test_fraction=cfg.data.test_fraction,
         val_fraction=cfg.data.val_fraction,
+        holdout=cfg.scenario.get("holdout", "random"),
+        train_trajectories=cfg.data.get("train_trajectories"),
         shuffle_seeds=[cfg.seed if cfg.seed is not None else 0],
         steps_per_block=cfg.data.steps_per_block,
     )
@@ -603,6 +605,14 @@ def _write_results(m: _Member, datamodule: ContactDataModule, test: dict, traine
         "lambda_schedule": {"name": m.cfg.lambda_schedule.name, **schedule_params(m.cfg)},
         "seed": m.cfg.seed,
         "split_seed": m.cfg.data.split_seed,
+        "holdout": m.cfg.scenario.get("holdout", "random"),  # how the trained-on envs' test trajectories are chosen
+        "train_trajectories": m.cfg.data.get("train_trajectories"),  # per trained-on env; None: all non-test ones
+        "n_trajectories": {
+            part: int(sum(len(getattr(datamodule.splits[env], part)) for env in envs))
+            for part, envs in (("train", datamodule.train_envs), ("val", datamodule.train_envs), ("test", datamodule.test_envs))
+        },
+        # report scenario -> test envs (conf/scenario/*_and_transfer.yaml); None: the scenario itself
+        "cells": OmegaConf.to_container(m.cfg.scenario.cells) if m.cfg.scenario.get("cells") else None,
         "batch_size": m.cfg.data.batch_size,
         "torch_threads": torch.get_num_threads(),
         "dataset_hashes": datamodule.hashes,

@@ -7,3 +7,5 @@ split_seed: 0            # data seed, a fold: fixes each env's test trajectories
 test_fraction: 0.1       # of each trained-on env's trajectories held out for testing (paper); an env the
                          # scenario only tests on (transfer target) is tested on all its trajectories
 val_fraction: 0.2        # of the remaining 90% used for validation (paper: 80:20)
+train_trajectories: null # train+validate on only N of each trained-on env's non-test trajectories (nested
+                         # subsets of one order, same test set; N >= 2); null: all (54 at the defaults)

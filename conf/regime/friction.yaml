@@ -11,3 +11,9 @@ plane:
   solimp: [0.9, 0.95, 0.001, 0.5, 2.0]
 sim:
   friction_cone: pyramidal
+# phi with a 1 mm tolerance (README "Contact regimes"): the chatter's gaps are all under 1 mm (at most
+# 10 um, median 1.6 um), so geometric contact (tolerance 0) would label sliding contact as free 335
+# times per circle on the flat plane; with 1 mm, phi = 1 while the tip slides and the contact fraction
+# is the frictionless one. Geometric contact: env.phi.tolerance=0 (pgnn.train: scenario.envs.<env>.phi.tolerance=0).
+phi:
+  tolerance: 0.001

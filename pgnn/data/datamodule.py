@@ -28,7 +28,7 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from pgnn.data.dataset import Dataset, load_dataset, validate_env_config
-from pgnn.data.splits import Split, split_trajectories, transfer_split
+from pgnn.data.splits import HOLDOUTS, Split, largest_radius_trajectories, split_trajectories, transfer_split
 from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
 
@@ -114,6 +114,10 @@ class ContactDataModule(L.LightningDataModule):
         split_seed: Data seed (fold) of the trajectory split; independent of the training seed.
         test_fraction: Share of each trained-on environment's trajectories held out for testing.
         val_fraction: Share of the remaining trajectories used for validation.
+        holdout: How a trained-on env's test trajectories are chosen: ``random`` (fold ``split_seed``
+            of ``test_fraction`` of them) or ``largest_radius`` (every circle of its largest radius).
+        train_trajectories: Train and validate on only this many of each trained-on env's non-test
+            trajectories (nested subsets, same test set); None: all of them.
         shuffle_seeds: Per-epoch shuffling seed of each member of the group trained (the training
             seeds; one for a single run). Settable before each fit.
         steps_per_block: Training minibatches handed to the module at once (it steps through
@@ -133,6 +137,8 @@ class ContactDataModule(L.LightningDataModule):
         split_seed: int = 0,
         test_fraction: float = 0.1,
         val_fraction: float = 0.2,
+        holdout: str = "random",
+        train_trajectories: int | None = None,
         shuffle_seeds: Sequence[int] = (0,),
         steps_per_block: int = 1,
     ) -> None:
@@ -146,6 +152,8 @@ class ContactDataModule(L.LightningDataModule):
                 raise ConfigError(f"{key} = {value} is invalid: must be an integer >= 1")
         if workers is None or int(workers) < 1:
             raise ConfigError(f"workers = {workers} is invalid: must be an integer >= 1")
+        if holdout not in HOLDOUTS:
+            raise ConfigError(f"scenario.holdout = {holdout!r} is invalid; allowed: {', '.join(HOLDOUTS)}")
         if not train or not test:
             raise ConfigError(f"scenario.train = {list(train)}, scenario.test = {list(test)}: both must be non-empty")
         for name in [*train, *test]:
@@ -172,6 +180,11 @@ class ContactDataModule(L.LightningDataModule):
             if name not in self.train_envs:  # unseen in training: every trajectory is a test trajectory
                 self.splits[name] = transfer_split(n_trajectories, name=f"env {name}")
                 continue
+            held_out = None
+            if holdout == "largest_radius":
+                held_out = largest_radius_trajectories(
+                    n_trajectories, self.envs[name].circle.radii, name=f"env {name}"
+                )
             self.splits[name] = split_trajectories(
                 n_trajectories,
                 test_fraction=test_fraction,
@@ -179,6 +192,8 @@ class ContactDataModule(L.LightningDataModule):
                 seed=split_seed,
                 name=f"env {name}",
                 need=("train", "val", "test") if name in self.test_envs else ("train", "val"),
+                test=held_out,
+                n_used=train_trajectories,
             )
         self.datasets: dict[str, Dataset] = {}
         self.parts: dict[str, dict[str, Tensor]] = {}

@@ -12,6 +12,13 @@ permutation, and so on. Seed 0 is the first slice of the first permutation.
 
 An environment that a scenario tests on but does not train on (a transfer target) is tested on
 all its trajectories: ``transfer_split``.
+
+Two study variants keep this machinery and change one part. ``holdout="largest_radius"`` tests on
+every circle of the environment's largest radius (``largest_radius_trajectories``) instead of a
+random fold, so the test asks for extrapolation in radius, not interpolation between trained
+circles. ``n_used`` trains and validates on only the first ``n_used`` of the non-test trajectories in
+the validation draw's order, so smaller training sets are nested prefixes of one order and share the
+test set; ``n_used`` equal to all of them is the default split.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from pgnn.errors import ConfigError
 # Distinct streams of the data seed: the test draw never depends on the validation fraction.
 _TEST_STREAM = 0
 _VAL_STREAM = 1
+HOLDOUTS = ("random", "largest_radius")  # how a trained-on env's test trajectories are chosen
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +58,8 @@ def split_trajectories(
     seed: int = 0,
     name: str = "env",
     need: tuple[str, ...] = ("train", "val", "test"),
+    test: np.ndarray | None = None,
+    n_used: int | None = None,
 ) -> Split:
     """Split trajectory indices ``0..n-1``: ``test_fraction`` to test, the rest ``1-val : val`` to train/val.
 
@@ -63,25 +73,42 @@ def split_trajectories(
         seed: Data seed, the fold (``data.split_seed``), independent of the training seed.
         name: Environment name, for error messages.
         need: Parts that must not be empty.
+        test: The test trajectories, chosen by the caller (``largest_radius_trajectories``); None:
+            fold ``seed`` of ``test_fraction`` of them.
+        n_used: Train and validate on only this many of the non-test trajectories (the first ones of
+            the validation draw's order, ``round(val_fraction * n_used)`` of them, at least one, to
+            validate); None: all of them (``data.train_trajectories``).
 
     Raises:
-        ConfigError: A needed part would be empty, a fraction is outside [0, 1), or the seed is
-            not an integer >= 0.
+        ConfigError: A needed part would be empty, a fraction is outside [0, 1), the seed is
+            not an integer >= 0, or ``n_used`` is not between 2 and the non-test trajectories.
     """
     for key, value in (("data.test_fraction", test_fraction), ("data.val_fraction", val_fraction)):
         if not 0.0 <= value < 1.0:
             raise ConfigError(f"{key} = {value} is invalid: must be in [0, 1)")
     seed = _check_seed(seed)
     n = int(n_trajectories)
-    n_test = round(test_fraction * n)
-    n_folds = max(n // n_test, 1) if n_test else 1
-    permutation, fold = divmod(seed, n_folds)
-    order = np.random.default_rng([permutation, _TEST_STREAM]).permutation(n)
-    test = order[fold * n_test : (fold + 1) * n_test]
+    if test is None:
+        n_test = round(test_fraction * n)
+        n_folds = max(n // n_test, 1) if n_test else 1
+        permutation, fold = divmod(seed, n_folds)
+        order = np.random.default_rng([permutation, _TEST_STREAM]).permutation(n)
+        test = order[fold * n_test : (fold + 1) * n_test]
+    test = np.asarray(test, dtype=np.int64)
     rest = np.setdiff1d(np.arange(n), test)
-    n_val = round(val_fraction * len(rest))
-    val = np.random.default_rng([seed, _VAL_STREAM, n]).permutation(rest)[:n_val]
-    train = np.setdiff1d(rest, val)
+    order = np.random.default_rng([seed, _VAL_STREAM, n]).permutation(rest)
+    if n_used is None:
+        n_val = round(val_fraction * len(rest))
+    else:
+        if isinstance(n_used, bool) or int(n_used) != n_used or not 2 <= n_used <= len(rest):
+            raise ConfigError(
+                f"{name}: data.train_trajectories = {n_used!r} is invalid: allowed: an integer from 2 (one to "
+                f"train, one to validate) to {len(rest)}, the trajectories not held out for testing, or null (all)"
+            )
+        order = order[: int(n_used)]
+        n_val = max(round(val_fraction * int(n_used)), 1 if val_fraction > 0 else 0)
+    val = order[:n_val]
+    train = order[n_val:]
     split = Split(train=np.sort(train), val=np.sort(val), test=np.sort(test))
     for part in need:
         if len(getattr(split, part)) == 0:
@@ -108,3 +135,22 @@ def transfer_split(n_trajectories: int, *, name: str = "env") -> Split:
         raise ConfigError(f"{name}: n_trajectories = {n} leaves an empty test set; allowed: at least 1")
     empty = np.arange(0)
     return Split(train=empty, val=empty.copy(), test=np.arange(n))
+
+
+def largest_radius_trajectories(n_trajectories: int, radii, *, name: str = "env") -> np.ndarray:
+    """Indices of the trajectories that trace the environment's largest circle radius.
+
+    Radii cycle through ``env.circle.radii`` by trajectory index (``pgnn.sim.circles.sample_circles``),
+    so trajectory ``i`` has radius ``radii[i % len(radii)]``.
+
+    Raises:
+        ConfigError: fewer than two distinct radii (nothing would be left to train on).
+    """
+    radii = [float(r) for r in radii]
+    if len(set(radii)) < 2:
+        raise ConfigError(
+            f"{name}: scenario.holdout = largest_radius needs at least two distinct radii in "
+            f"env.circle.radii (got {radii}): the others are trained on"
+        )
+    largest = max(radii)
+    return np.array([i for i in range(int(n_trajectories)) if radii[i % len(radii)] == largest], dtype=np.int64)
