@@ -14,7 +14,15 @@ import sys
 from pgnn.errors import ConfigError
 from pgnn.reporting.collect import collect
 from pgnn.reporting.figures import ablation_plots, table_bars
-from pgnn.reporting.markdown import regimes_of, report_markdown, results_csv
+from pgnn.reporting.markdown import (
+    CONDITIONS_FIGURE,
+    efficiency_figure,
+    regime_file_suffix,
+    regimes_of,
+    report_markdown,
+    results_csv,
+)
+from pgnn.reporting.study import conditions_heatmap, conditions_map, efficiency_plot, efficiency_series
 from pgnn.reporting.tables import (
     PAPER_TABLE1,
     PAPER_TABLE2,
@@ -32,10 +40,19 @@ def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> 
     out.mkdir(parents=True, exist_ok=True)
     cells = group(sweep.runs)
     figures = []
+    entries = conditions_map(sweep.runs, cells)
+    if entries:
+        conditions_heatmap(entries, out / CONDITIONS_FIGURE)
+        figures.append(CONDITIONS_FIGURE)
     regimes = regimes_of(cells)
     for regime in regimes:  # one set of figures per contact regime, named after it when there are several
         in_regime = [c for c in cells if c.regime == regime]
-        suffix, label = (f"_{regime}", f" (regime {regime})") if len(regimes) > 1 else ("", "")
+        suffix, label = (f"_{regime_file_suffix(regime)}", f" (regime {regime})") if len(regimes) > 1 else ("", "")
+        series = efficiency_series(cells, sweep.runs, regime)
+        if series:
+            name = efficiency_figure(regime, len(regimes))
+            efficiency_plot(series, "Data efficiency" + label, out / name)
+            figures.append(name)
         for name, scenarios, paper, title in (
             ("table1", TABLE1_SCENARIOS, PAPER_TABLE1, "Table 1: test MSE (paper's standardisation)"),
             ("table2", TABLE2_SCENARIOS, PAPER_TABLE2, "Table 2: generalisation to another normal"),

@@ -609,7 +609,11 @@ def _write_results(m: _Member, datamodule: ContactDataModule, test: dict, traine
         "train_trajectories": m.cfg.data.get("train_trajectories"),  # per trained-on env; None: all non-test ones
         "n_trajectories": {
             part: int(sum(len(getattr(datamodule.splits[env], part)) for env in envs))
-            for part, envs in (("train", datamodule.train_envs), ("val", datamodule.train_envs), ("test", datamodule.test_envs))
+            for part, envs in (
+                ("train", datamodule.train_envs),
+                ("val", datamodule.train_envs),
+                ("test", datamodule.test_envs),
+            )
         },
         # report scenario -> test envs (conf/scenario/*_and_transfer.yaml); None: the scenario itself
         "cells": OmegaConf.to_container(m.cfg.scenario.cells) if m.cfg.scenario.get("cells") else None,

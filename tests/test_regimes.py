@@ -70,14 +70,16 @@ def test_every_regime_gives_a_valid_dataset(data_root, regime, env):
 
 
 def test_friction_with_a_1mm_tolerance_gives_a_valid_dataset(data_root):
-    # python -m pgnn.generate env=flat_horizontal regime=friction env.phi.tolerance=0.001, small
-    cfg = _env("flat_horizontal", "friction", TOLERANCE)
+    # python -m pgnn.generate env=flat_horizontal regime=friction (its phi tolerance is 1 mm), small
+    cfg = _env("flat_horizontal", "friction")
+    assert cfg.phi.tolerance == 0.001  # conf/regime/friction.yaml
     ds = load_dataset(cfg, data_dir=data_root)
     check_labels_reproduce_on_scene_xml(ds, cfg, n=10)
     check_contact_normal_and_free_samples(ds, cfg)
     check_contact_jacobians_against_finite_differences(ds, n=3)
-    exact = _load(data_root, "flat_horizontal", "friction")
-    assert ds.arrays["phi"].mean() > exact.arrays["phi"].mean()  # the chatter's gaps are < 1 mm
+    geometric = _load(data_root, "flat_horizontal", "friction", "env.phi.tolerance=0")
+    assert ds.arrays["phi"].mean() > geometric.arrays["phi"].mean()  # the chatter's gaps are < 1 mm
+    assert np.array_equal(ds.arrays["qdd"], geometric.arrays["qdd"])  # the tolerance changes phi only
 
 
 def test_phi_tolerance_changes_phi_and_nothing_else(data_root):

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 import pgnn.data.datamodule as dm_mod
 from pgnn.data.datamodule import ContactDataModule, TensorBatches
 from pgnn.data.dataset import Dataset
-from pgnn.data.splits import split_trajectories, transfer_split
+from pgnn.data.splits import largest_radius_trajectories, split_trajectories, transfer_split
 from pgnn.errors import ConfigError
 from pgnn.train import build_datamodule
 
@@ -211,3 +211,75 @@ def test_transfer_target_is_tested_on_all_its_trajectories(monkeypatch):
     assert own.splits["flat_horizontal"].test.tolist() == split_trajectories(10).test.tolist()
     assert set((own.parts["test"]["traj"] % 1_000_000).tolist()) == set(own.splits["flat_horizontal"].test.tolist())
     torch.testing.assert_close(transfer.normaliser.x_mean, own.normaliser.x_mean)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "env", "radii_count", "largest_index"),
+    [("flat_radius", "flat_horizontal", 3, 2), ("incline_radius", "incline_horizontal", 4, 3)],
+)
+def test_largest_radius_holdout_tests_every_circle_of_the_largest_radius(scenario, env, radii_count, largest_index):
+    from pgnn.sim.circles import sample_circles
+    from pgnn.sim.plane import Plane
+
+    cfg = _compose(f"scenario={scenario}")
+    split = build_datamodule(cfg).splits[env]
+    _assert_partition(split, 60)
+    # hand-worked: radii cycle by index, so the largest radius is index i % radii_count == largest_index
+    assert split.test.tolist() == [i for i in range(60) if i % radii_count == largest_index]
+    env_cfg = cfg.scenario.envs[env]
+    plane = Plane.from_config(env_cfg.plane)
+    circles = sample_circles(env_cfg.circle, plane=plane, n_trajectories=60, seed=env_cfg.seed)
+    radius = {c.index: c.radius for c in circles}  # the generator's own radius of each trajectory
+    assert {radius[i] for i in split.test} == {max(env_cfg.circle.radii)}
+    assert max(radius[i] for i in [*split.train, *split.val]) < max(env_cfg.circle.radii)
+    assert len(split.val) == round(0.2 * (60 - len(split.test)))
+
+
+def test_largest_radius_holdout_needs_two_radii():
+    with pytest.raises(ConfigError, match="at least two distinct radii"):
+        largest_radius_trajectories(10, [0.05, 0.05])
+    with pytest.raises(ConfigError, match=r"scenario\.holdout"):
+        build_datamodule(_compose("scenario=flat", "+scenario.holdout=smallest"))
+
+
+def test_train_trajectories_are_nested_subsets_with_the_same_test_set():
+    full = split_trajectories(60)
+    used = {}
+    for n in (2, 5, 10, 20, 54):
+        s = split_trajectories(60, n_used=n)
+        assert np.array_equal(s.test, full.test)
+        # hand-worked sizes: round(0.2 n) validation trajectories, at least one
+        assert (len(s.train), len(s.val)) == {2: (1, 1), 5: (4, 1), 10: (8, 2), 20: (16, 4), 54: (43, 11)}[n]
+        assert not set(s.train) & set(s.val) and not (set(s.train) | set(s.val)) & set(s.test)
+        used[n] = set(s.train) | set(s.val)
+    assert used[2] < used[5] < used[10] < used[20] < used[54]  # nested
+    all_of_them = split_trajectories(60, n_used=54)  # all non-test trajectories: the default split
+    assert np.array_equal(all_of_them.train, full.train) and np.array_equal(all_of_them.val, full.val)
+    for bad in (1, 55, 2.5, True):
+        with pytest.raises(ConfigError, match=r"data\.train_trajectories"):
+            split_trajectories(60, n_used=bad)
+
+
+def test_train_trajectories_limit_the_trained_envs_only():
+    dm = build_datamodule(_compose("scenario=flat_to_incline", "data.train_trajectories=5"))
+    flat, incline = dm.splits["flat_horizontal"], dm.splits["incline_horizontal"]
+    assert len(flat.train) + len(flat.val) == 5 and len(flat.test) == 6
+    assert np.array_equal(incline.test, np.arange(60))  # the transfer target keeps every trajectory
+
+
+def test_and_transfer_scenario_trains_as_its_plane_and_tests_on_both(monkeypatch):
+    datasets = {"flat_horizontal": _fake_dataset(), "incline_horizontal": _fake_dataset(offset=1.0)}
+    monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: datasets[env_cfg.name])
+    tiny = [f"scenario.envs.{env}.n_trajectories=10" for env in datasets]
+    both = build_datamodule(_compose("scenario=flat_and_transfer", *tiny))
+    own = build_datamodule(_compose("scenario=flat", tiny[0]))
+    both.setup()
+    own.setup()
+    for part in ("train", "val"):  # the same training data, row for row
+        for key in ("x", "y"):
+            torch.testing.assert_close(both.parts[part][key], own.parts[part][key], rtol=0, atol=0)
+    flat_id, incline_id = (both.env_names.index(e) for e in ("flat_horizontal", "incline_horizontal"))
+    tested = set(both.parts["test"]["traj"].tolist())
+    assert tested == {flat_id * 1_000_000 + t for t in own.splits["flat_horizontal"].test} | {
+        incline_id * 1_000_000 + t for t in range(10)
+    }

@@ -15,7 +15,7 @@ experiment_name: models_${protocol.name}
 hydra:
   sweep:
     dir: ${paths.output_dir}/study/${experiment_name}   # fixed: re-running the command resumes the study
-    subdir: regime=${regime.regime},scenario=${scenario.name},model=${model.name},lambda_schedule=${lambda_schedule.name},seed=${seed}
+    subdir: regime=${regime.regime},scenario=${scenario.name},model=${model.name},second_order=${model.loss.second_order},lambda_schedule=${lambda_schedule.name},seed=${seed}
   sweeper:
     params:
       regime: smooth

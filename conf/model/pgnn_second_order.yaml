@@ -4,6 +4,6 @@ defaults:
   - pgnn
   - _self_
 
-name: pgnn_second_order
+name: pgnn                 # the report names it "PGNN (second-order)" from loss.second_order
 loss:
   second_order: true

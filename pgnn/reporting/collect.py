@@ -18,6 +18,7 @@ ROLLOUTS_FILE = "rollouts.json"  # beside results.json: closed-loop rollouts of 
 ROLLOUTS_FORMAT_VERSION = 1  # the rollouts.json format pgnn.rollouts writes and this report reads
 PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
 NO_REGIME = "—"  # the regime of a run whose results.json predates regimes
+PAPER_PROTOCOL = "paper"  # conf/protocol/paper.yaml: early stopping with patience 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,12 +31,43 @@ class Run:
 
     @property
     def scenario(self) -> str:
+        """The scenario, with what sets its data apart from the scenario's default named.
+
+        ``data.train_trajectories`` and a fold other than 0 are part of it (``incline (5 trajectories)``,
+        ``flat (fold 2)``): such runs learn from other data, so they are never averaged with the default.
+        """
+        qualifiers = []
+        if self.train_trajectories is not None:
+            qualifiers.append(f"{self.train_trajectories} trajectories")
+        if self.results.get("split_seed") not in (None, 0):
+            qualifiers.append(f"fold {self.results['split_seed']}")
+        base = self.results["scenario"]
+        return f"{base} ({', '.join(qualifiers)})" if qualifiers else base
+
+    @property
+    def base_scenario(self) -> str:
+        """``results.json``'s scenario (a cell's, for a run with ``cells``), without :attr:`scenario`'s qualifiers."""
         return self.results["scenario"]
 
     @property
+    def train_trajectories(self) -> int | None:
+        """``data.train_trajectories`` (per trained-on env); None: all non-test trajectories."""
+        value = self.results.get("train_trajectories")
+        return None if value is None else int(value)
+
+    @property
+    def protocol(self) -> str:
+        return self.results.get("protocol") or PAPER_PROTOCOL
+
+    @property
     def regime(self) -> str:
-        """The contact regime of the run's data (``regime=``); ``—`` in results written before regimes."""
-        return self.results.get("regime", NO_REGIME)
+        """The contact regime of the run's data (``regime=``; ``—`` before regimes), with a protocol not the paper's.
+
+        The report's sections are per regime and protocol (``smooth``, ``smooth, protocol budget``): runs that
+        learned from other data or trained by another rule are never averaged together.
+        """
+        regime = self.results.get("regime", NO_REGIME)
+        return regime if self.protocol == PAPER_PROTOCOL else f"{regime}, protocol {self.protocol}"
 
     @property
     def model(self) -> str:
@@ -158,7 +190,10 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
             rollouts, problem = read_rollouts(path.parent, results)
             if problem is not None:
                 stale.append(Skipped(path.parent / ROLLOUTS_FILE, problem))
-            runs.append(Run(path=path.parent, results=results, rollouts=rollouts))
+            views, problem = cell_views(Run(path=path.parent, results=results, rollouts=rollouts))
+            if problem is not None:
+                skipped.append(Skipped(path, problem))
+            runs += views
         finished = {r.path for r in runs}
         unfinished += [
             Unfinished.from_job_dir(cfg.parent.parent)
@@ -178,6 +213,53 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
     return Sweep(
         runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats, stale_rollouts=stale
     )
+
+
+def cell_views(run: Run) -> tuple[list[Run], str | None]:
+    """The run as the report's scenarios see it: itself, or one view per entry of its ``cells``.
+
+    A run whose scenario names ``cells`` (``conf/scenario/flat_and_transfer.yaml``: ``flat: flat_horizontal``,
+    ``flat_to_incline: incline_horizontal``) was tested on several environments in one go; each view is that
+    run scored as the named scenario on that environment alone: its ``test`` block (and its rollouts' mean)
+    is the environment's own (``per_env``), ``test_envs`` is that environment and ``trained_as`` names the
+    scenario that trained it. The training is the same for every view: one run gives several cells.
+
+    Returns:
+        (views, None), or ([], why) when a named environment has no scores in the run.
+    """
+    cells = run.results.get("cells")
+    if not cells:
+        return [run], None
+    views = []
+    for scenario, env in cells.items():
+        scores = (run.results["test"].get("per_env") or {}).get(env)
+        if not isinstance(scores, dict):
+            return [], f"cells names {scenario!r} -> {env!r}, which the run was not tested on"
+        results = {
+            **run.results,
+            "scenario": scenario,
+            "trained_as": run.results["scenario"],
+            "test_envs": [env],
+            # the data this view learned from and was tested on (as a run of that scenario alone records them)
+            "dataset_hashes": {
+                name: h
+                for name, h in (run.results.get("dataset_hashes") or {}).items()
+                if name in [*run.results.get("train_envs", []), env]
+            },
+            "test": {**scores, "per_env": {env: scores}},
+            "cells": None,
+        }
+        rollouts = None
+        if run.rollouts is not None and env in (run.rollouts.get("per_env") or {}):
+            own = run.rollouts["per_env"][env]
+            rollouts = {
+                **run.rollouts,
+                "mean": own["mean"],
+                "n_trajectories": len(own.get("trajectories") or []),
+                "per_env": {env: own},
+            }
+        views.append(Run(path=run.path, results=results, rollouts=rollouts))
+    return views, None
 
 
 def read_rollouts(run_dir: pathlib.Path, results: dict) -> tuple[dict | None, str | None]:
@@ -219,6 +301,8 @@ _SETTING_KEYS = (
     "split_seed",
     "batch_size",
     "dataset_hashes",
+    "holdout",
+    "train_trajectories",
 )
 
 

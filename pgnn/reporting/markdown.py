@@ -17,6 +17,12 @@ from collections.abc import Callable
 from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Run, Sweep
 from pgnn.reporting.figures import schedule_magnitude
+from pgnn.reporting.study import (
+    conditions_map,
+    conditions_markdown,
+    efficiency_markdown,
+    efficiency_series,
+)
 from pgnn.reporting.tables import (
     ABLATION_COLUMNS,
     BASELINE_MODELS,
@@ -49,6 +55,10 @@ CSV_COLUMNS = (
     "model",
     "schedule",
     "seed",
+    "protocol",
+    "trained_as",  # the scenario that trained it, for a run scored as one of its scenario's cells
+    "train_trajectories",
+    "split_seed",
     "nmse",
     "mse_phys",
     "mse",
@@ -85,6 +95,10 @@ def results_csv(sweep: Sweep, sources: list[pathlib.Path] | None = None) -> str:
                 "model": run.model,
                 "schedule": run.schedule,
                 "seed": run.seed,
+                "protocol": run.protocol,
+                "trained_as": run.results.get("trained_as") or run.base_scenario,
+                "train_trajectories": run.train_trajectories,
+                "split_seed": run.results.get("split_seed"),
                 **{k: test.get(k) for k in CSV_COLUMNS if k in test},
                 **{
                     k: run.results.get(k)
@@ -135,6 +149,7 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
     lines += ["(paths in this report are relative to the sources' common parent directory)", ""]
     lines += ["Contact regime: " + ", ".join(f"`{r}`" for r in regimes) + ' (`regime=`, README "Data").', ""]
     lines += _completeness(sweep, label)
+    lines += conditions_markdown(conditions_map(sweep.runs, cells), _inline(figures, CONDITIONS_FIGURE))
     tables = [
         ("Table 1 — learning discontinuous dynamics", TABLE1_SCENARIOS, PAPER_TABLE1),
         ("Table 2 — generalising to a different contact normal", TABLE2_SCENARIOS, PAPER_TABLE2),
@@ -154,15 +169,38 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
         shown |= {id(cell) for _, _, cell in ablation}
         lines += _ablation(ablation, suffix)
         lines += _rollouts(rollout_rows(in_regime), runs, suffix, [label(s) for s in sources], sweep)
+        series = efficiency_series(cells, sweep.runs, regime)
+        shown |= {id(p.cell) for per_model in series.values() for points in per_model.values() for p in points}
+        lines += efficiency_markdown(series, runs, suffix, _inline(figures, efficiency_figure(regime, len(regimes))))
     other = sorted(
         (c for c in cells if id(c) not in shown),
         key=lambda c: (c.regime, c.scenario, model_sort_key(c.model), c.schedule),
     )
     if other:  # other scenarios, and the λ schedules of a model beside the one its table row shows
         lines += ["## Other runs", "", *_cell_table(other), ""]
-    if figures:
-        lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
+    rest = [f for f in figures if f not in INLINE_FIGURES and not f.startswith(EFFICIENCY_FIGURE)]
+    if rest:
+        lines += ["## Figures", "", *[f"![{f}]({f})" for f in rest], ""]
     return "\n".join(lines)
+
+
+CONDITIONS_FIGURE = "conditions_map.png"
+EFFICIENCY_FIGURE = "data_efficiency"
+INLINE_FIGURES = (CONDITIONS_FIGURE,)  # shown in their sections, not under "Figures"
+
+
+def efficiency_figure(regime: str, n_regimes: int) -> str:
+    """The data-efficiency figure's file name of a regime (named after it when the report has several)."""
+    return f"{EFFICIENCY_FIGURE}_{regime_file_suffix(regime)}.png" if n_regimes > 1 else f"{EFFICIENCY_FIGURE}.png"
+
+
+def regime_file_suffix(regime: str) -> str:
+    """A regime (with its protocol) as a file-name part: ``smooth, protocol budget`` -> ``smooth_budget``."""
+    return regime.replace(", protocol ", "_").replace(" ", "_")
+
+
+def _inline(figures: list[str], name: str) -> str | None:
+    return name if name in figures else None
 
 
 def table_rows(cells: list[Cell], scenarios) -> list[tuple[str, str, Cell | None]]:

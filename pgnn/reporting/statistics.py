@@ -203,6 +203,22 @@ def is_resolved(comparison: PairedRatio, *, alpha: float = ALPHA) -> bool:
     return comparison.ci.excludes(1.0) and comparison.p_value < alpha
 
 
+def holm_adjust(p_values: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjustment of p-values for testing them all (None stays None and is not counted).
+
+    With m p-values sorted ascending, the k-th (0-based) becomes ``max_{j <= k} min(1, (m - j) p_(j))``;
+    comparing the adjusted values with alpha controls the chance of any false "resolved" among the m at alpha.
+    """
+    present = [(p, i) for i, p in enumerate(p_values) if p is not None]
+    m = len(present)
+    adjusted: list[float | None] = [None] * len(p_values)
+    running = 0.0
+    for rank, (p, i) in enumerate(sorted(present)):
+        running = max(running, min(1.0, (m - rank) * p))
+        adjusted[i] = running
+    return adjusted
+
+
 def describe(
     comparison: PairedRatio,
     *,

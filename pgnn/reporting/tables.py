@@ -32,6 +32,8 @@ SCENARIO_LABELS = {
     "all": "All data",
     "flat_to_incline": "Flat → 45°",
     "incline_to_flat": "45° → flat",
+    "flat_radius": "Flat, largest radius",
+    "incline_radius": "45°, largest radius",
 }
 # Test metrics aggregated over seeds (keys of results.json's "test") and their column headings. A key
 # added here is aggregated for every cell; runs whose results.json lack it count as missing values
@@ -137,6 +139,8 @@ class Cell:
     rollout_seeds: list[int | None] = dataclasses.field(default_factory=list)  # the runs with rollouts.json
     rollouts: dict[str, Stat] = dataclasses.field(default_factory=dict)  # ROLLOUT_METRICS over those runs
     rollout_trajectories: list[int] = dataclasses.field(default_factory=list)  # test trajectories of each
+    base_scenario: str = ""  # the scenario without its qualifiers (Run.base_scenario); "" = scenario
+    train_trajectories: int | None = None  # data.train_trajectories of its runs; None: all
 
 
 def rollout_value(run: Run, key: str) -> float | None:
@@ -171,6 +175,8 @@ def group(runs: list[Run]) -> list[Cell]:
                 rollout_seeds=[r.seed for r in rolled],
                 rollouts={k: Stat.of([rollout_value(r, k) for r in rolled]) for k in ROLLOUT_METRICS} if rolled else {},
                 rollout_trajectories=[int(r.rollouts.get("n_trajectories") or 0) for r in rolled],
+                base_scenario=members[0].base_scenario,
+                train_trajectories=members[0].train_trajectories,
             )
         )
     return cells

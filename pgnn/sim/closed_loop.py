@@ -1,15 +1,16 @@
 """Closed-loop and open-loop rollouts of a learned forward-dynamics model, scored against MuJoCo.
 
-A model is a ``predict(q, qd, tau, u, phi) -> qdd`` callable on numpy float64 arrays
-(``(B, 7)``, ``(B, 7)``, ``(B, 7)``, ``(B, 3)``, ``(B,)`` -> ``(B, 7)``, physical units), the
-inputs in ``pgnn.data``'s order. It replaces MuJoCo's forward dynamics and nothing else:
+A model is a ``Predict``: ``predict(q, qd, tau, u, phi, *, jc, minv_a, jdot_qd) -> qdd`` on
+numpy float64 arrays in physical units, the inputs in ``pgnn.data``'s order and, keyword-only,
+the contact geometry a projected model projects with (``DynamicsModule.predict``; other models
+ignore it). It replaces MuJoCo's forward dynamics and nothing else:
 
 - Closed loop: from a recorded trajectory's state at t = 0, the data generation's
   computed-torque controller (``ComputedTorque``, same gains, same reference) computes τ
-  from the model's own state at every simulation step; u and φ come from MuJoCo's
-  kinematics and collision detection at that state, defined exactly as in the dataset
-  (``rollout._record_contact``, ``env.phi.tolerance`` included); the model's q̈ is
-  integrated at ``env.sim.timestep``.
+  from the model's own state at every simulation step; u, φ, J_c, M⁻¹J_cᵀu and J̇_c q̇ come
+  from MuJoCo's kinematics, mass matrix and collision detection at that state, defined exactly
+  as in the dataset (``rollout._record_contact``, ``env.phi.tolerance`` included); the model's
+  q̈ is integrated at ``env.sim.timestep``.
 - Open loop: from recorded states every ``stride`` samples, the recorded torques are
   applied and the model's q̈ integrated for a few simulation steps; q is compared with
   MuJoCo's.
@@ -41,7 +42,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Protocol
 
 import mujoco
 import numpy as np
@@ -54,8 +56,30 @@ from pgnn.sim.rollout import _ContactScratch, _record_contact, plan_joint_path, 
 from pgnn.sim.scene import Scene, build_scene
 from pgnn.sim.spline import periodic_cubic_spline
 
-Predict = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-"""``predict(q, qd, tau, u, phi) -> qdd``: (B, 7) rad, rad/s, N m; (B, 3) unit normal; (B,) -> (B, 7) rad/s^2."""
+
+
+class Predict(Protocol):
+    """A forward-dynamics model as the harness calls it, on numpy float64 arrays.
+
+    ``q, qd, tau``: (B, 7) rad, rad/s, N m; ``u``: (B, 3) unit contact normal; ``phi``: (B,)
+    contact flag; ``jc``: (B, 3, 7) contact Jacobian, m/rad; ``minv_a``: (B, 7) M⁻¹J_cᵀu;
+    ``jdot_qd``: (B, 3) J̇_c q̇, m/s² (the contact quantities zero where phi = 0, as in the
+    dataset) -> (B, 7) q̈, rad/s².
+    """
+
+    def __call__(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        tau: np.ndarray,
+        u: np.ndarray,
+        phi: np.ndarray,
+        *,
+        jc: np.ndarray,
+        minv_a: np.ndarray,
+        jdot_qd: np.ndarray,
+    ) -> np.ndarray: ...
+
 
 DIVERGENCE_THRESHOLD = 0.05  # m: the tip this far from MuJoCo's tip at the same instant has diverged
 OPEN_LOOP_HORIZONS = (1, 10, 100)  # simulation steps (1 ms, 10 ms = one 100 Hz sample, 100 ms)
@@ -63,6 +87,7 @@ OPEN_LOOP_STRIDE = 10  # recorded samples between open-loop start points (every 
 # Re-simulation is the same computation on the same inputs (warm start off, so no hidden solver
 # state): it reproduces the recorded samples to round-off, far inside this bound (rad, rad/s, m).
 _REPRODUCTION_ATOL = 1e-9
+TRACE_DECIMALS = 6  # tip heights in the trace rounded to 1e-6 m: far below the mm scale of figures
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,13 +143,15 @@ class ClosedLoopRun:
 def mujoco_predictor(scene: Scene) -> Predict:
     """MuJoCo's own forward dynamics as a ``Predict``: ``qacc`` of ``mj_forward`` at (q, qd, tau).
 
-    Contact is MuJoCo's, found from q; ``u`` and ``phi`` are ignored. Run through the harness,
+    Contact is MuJoCo's, found from q; the contact inputs are ignored. Run through the harness,
     it reproduces MuJoCo's simulation, which is what tests/test_closed_loop.py checks.
     """
     model = scene.model
     data = mujoco.MjData(model)
 
-    def predict(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    def predict(
+        q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact: np.ndarray
+    ) -> np.ndarray:
         out = np.empty((len(q), model.nv))
         for b in range(len(q)):
             data.qpos[:], data.qvel[:], data.ctrl[:] = q[b], qd[b], tau[b]
@@ -254,9 +281,7 @@ def closed_loop(
                 mujoco.mj_fullM(model, data, mass[r])
         rows = np.array(stepping)
         states = (np.stack([q[r][k] for r in stepping]), np.stack([qd[r][k] for r in stepping]))
-        qdd = _call(
-            predict, *states, np.stack([tau[r][k] for r in stepping]), features["u"][rows], features["phi"][rows]
-        )
+        qdd = _call(predict, *states, np.stack([tau[r][k] for r in stepping]), features=features, rows=rows)
         q_next, qd_next = _integrate(*states, qdd, mass=mass[rows], damping=damping, timestep=h)
         finite = np.isfinite(q_next).all(axis=1) & np.isfinite(qd_next).all(axis=1)
         for i, r in enumerate(stepping):
@@ -283,8 +308,8 @@ def open_loop_error(
 
     Start points are MuJoCo's states at every ``stride``-th recorded sample (k = 0, stride *
     substeps, ...) whose longest horizon ends within the trajectory; the same starts serve every
-    horizon. From each, the recorded torque of every simulation step is applied, u and phi are
-    taken from the model's own state, and q̈ is integrated as in ``closed_loop``.
+    horizon. From each, the recorded torque of every simulation step is applied, the contact
+    inputs are taken from the model's own state, and q̈ is integrated as in ``closed_loop``.
 
     Args:
         predict: the model.
@@ -330,12 +355,7 @@ def open_loop_error(
         qdd = np.full((b_count, nv), np.nan)
         if alive.any():
             qdd[alive] = _call(
-                predict,
-                q[alive],
-                qd[alive],
-                reference.tau[starts + step][alive],
-                features["u"][alive],
-                features["phi"][alive],
+                predict, q[alive], qd[alive], reference.tau[starts + step][alive], features=features, rows=alive
             )
         q, qd = _integrate(q, qd, qdd, mass=mass, damping=damping, timestep=h)
         if step + 1 in horizons:
@@ -428,6 +448,29 @@ def closed_loop_metrics(
     }
 
 
+def height_trace(*, run: ClosedLoopRun, reference: ReferenceTrajectory, plane: Plane) -> dict[str, list]:
+    """MuJoCo's and the model's tip heights over the plane at the dataset's sample rate, for figures (JSON-friendly).
+
+    Returns:
+        ``t_s``: the times of states 0, substeps, ..., N (the recorded samples' times, and the end), s;
+        ``reference_height_m`` and ``model_height_m``: the tips' signed distances to the plane's
+        surface there (``Plane.signed_distance``: m, negative below it), rounded to ``TRACE_DECIMALS``;
+        None where the model had blown up.
+    """
+    rows = np.arange(0, len(reference.tip), reference.substeps)
+
+    def heights(tip: np.ndarray) -> list[float | None]:
+        with _huge_values_allowed():
+            distance = plane.signed_distance(tip[rows])
+        return [round(float(d), TRACE_DECIMALS) if math.isfinite(d) else None for d in distance]
+
+    return {
+        "t_s": [round(float(k * reference.timestep), 9) for k in rows],
+        "reference_height_m": heights(reference.tip),
+        "model_height_m": heights(run.tip),
+    }
+
+
 def evaluate_model(
     *,
     predict: Predict,
@@ -451,8 +494,8 @@ def evaluate_model(
         threshold: divergence distance, m.
 
     Returns:
-        ``{"env", "settings", "trajectories": [per trajectory: closed_loop_metrics and
-        "open_loop_q_rms_rad": {horizon: rad}], "mean": {...}}``. ``mean`` averages each
+        ``{"env", "settings", "trajectories": [per trajectory: closed_loop_metrics,
+        "open_loop_q_rms_rad": {horizon: rad} and "trace": height_trace], "mean": {...}}``. ``mean`` averages each
         metric over the trajectories where it is defined (not None): ``tracking_*`` over those
         that did not blow up, ``time_to_divergence_s`` over those that diverged; it adds
         ``diverged_fraction`` and ``blew_up_fraction``. Non-finite numbers are None.
@@ -481,6 +524,7 @@ def evaluate_model(
             predict=predict, scene=scene, env_cfg=env_cfg, reference=ref, horizons=horizons, stride=stride
         )
         metrics["open_loop_q_rms_rad"] = {str(n): _json_float(e) for n, e in errors.items()}
+        metrics["trace"] = height_trace(run=run, reference=ref, plane=scene.plane)
         per_traj.append(metrics)
     return {
         "env": str(env_cfg.name),
@@ -572,8 +616,10 @@ def _features(rows: int, nv: int) -> dict[str, np.ndarray]:
     }
 
 
-def _call(predict: Predict, q, qd, tau, u, phi) -> np.ndarray:
-    qdd = np.asarray(predict(q, qd, tau, u, phi), dtype=float)
+def _call(predict: Predict, q, qd, tau, *, features: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """``predict`` on (B, 7) states and torques, with the contact inputs of ``features``' ``rows`` (B of them)."""
+    u, phi, jc, minv_a, jdot_qd = (features[k][rows] for k in ("u", "phi", "jc", "minv_a", "jdot_qd"))
+    qdd = np.asarray(predict(q, qd, tau, u, phi, jc=jc, minv_a=minv_a, jdot_qd=jdot_qd), dtype=float)
     if qdd.shape != q.shape:
         raise ValueError(f"predict returned shape {qdd.shape}; expected {q.shape} (B, 7) joint accelerations")
     return qdd

@@ -1,0 +1,292 @@
+"""The study's views of the runs: the conditions map (regime x scenario) and the data-efficiency curves.
+
+``python -m pgnn.train -m experiment=conditions`` gives every (regime, scenario) cell FFNN and PGNN
+runs over 10 seeds; ``experiment=data_efficiency`` the same scenarios trained on fewer trajectories
+(``data.train_trajectories``). Both are read from the cells of :func:`pgnn.reporting.tables.group`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from pgnn.reporting import statistics as stats
+from pgnn.reporting.collect import Run
+from pgnn.reporting.tables import (
+    PAPER_SCHEDULE,
+    RATIO_METRIC,
+    SCENARIO_LABELS,
+    Cell,
+    Stat,
+    main_cell,
+    model_label,
+    paired_ratio,
+)
+
+# The map's columns: in distribution (Table 1), across the contact normal (Table 2), in radius.
+CONDITION_SCENARIOS = ("flat", "incline", "all", "flat_to_incline", "incline_to_flat", "flat_radius", "incline_radius")
+# The learned models of the data-efficiency curves, in legend order.
+EFFICIENCY_MODELS = ("ffnn", "pgnn", "projected")
+EFFICIENCY_COLOURS = {"ffnn": "#7f7f7f", "pgnn": "#d95f02", "projected": "#1b9e77"}
+
+
+@dataclasses.dataclass(frozen=True)
+class MapEntry:
+    """One (regime, scenario) cell of the conditions map: the paired FFNN / PGNN nMSE ratio and violation rates."""
+
+    regime: str
+    scenario: str
+    ratio: stats.PairedRatio
+    violation: dict[str, Stat]  # model -> its test violation rate over seeds
+    holm_p: float | None = None  # the Wilcoxon p adjusted for every comparison of the map (Holm)
+
+    @property
+    def resolved(self) -> bool:
+        """The report's rule (:func:`pgnn.reporting.statistics.is_resolved`) on this comparison alone."""
+        return stats.is_resolved(self.ratio)
+
+    @property
+    def resolved_after_holm(self) -> bool:
+        """Resolved, and still p < alpha after Holm's adjustment for the map's number of comparisons."""
+        return self.resolved and self.holm_p is not None and self.holm_p < stats.ALPHA
+
+
+def conditions_map(runs: list[Run], cells: list[Cell]) -> list[MapEntry]:
+    """Every (regime, scenario) of :data:`CONDITION_SCENARIOS` with FFNN and PGNN (λ = 50) runs, in map order."""
+    entries = []
+    for regime in sorted({r.regime for r in runs}):
+        mine = [r for r in runs if r.regime == regime]
+        in_regime = [c for c in cells if c.regime == regime]
+        for scenario in CONDITION_SCENARIOS:
+            ratio = paired_ratio(mine, scenario, metric=RATIO_METRIC)
+            if ratio.n == 0:
+                continue
+            violation = {
+                model: cell.metrics["violation_rate"]
+                for model in ("ffnn", "pgnn")
+                if (cell := main_cell(in_regime, scenario, model)) is not None
+            }
+            entries.append(MapEntry(regime, scenario, ratio, violation))
+    adjusted = stats.holm_adjust([e.ratio.p_value for e in entries])
+    return [dataclasses.replace(e, holm_p=p) for e, p in zip(entries, adjusted, strict=True)]
+
+
+def conditions_markdown(entries: list[MapEntry], figure: str | None) -> list[str]:
+    """The "Conditions map" section: the ratio table, the violation-rate table and the heat map."""
+    if not entries:
+        return []
+    regimes = list(dict.fromkeys(e.regime for e in entries))
+    scenarios = [s for s in CONDITION_SCENARIOS if any(e.scenario == s for e in entries)]
+    by_key = {(e.regime, e.scenario): e for e in entries}
+    n_tests = sum(e.ratio.p_value is not None for e in entries)
+    header = "| regime | " + " | ".join(SCENARIO_LABELS.get(s, s) for s in scenarios) + " |"
+    rule = "|---|" + "---|" * len(scenarios)
+    lines = [
+        "## Conditions map: when does the penalty help?",
+        "",
+        "FFNN / PGNN (λ = 50) of the test nMSE, paired by seed (> 1: PGNN better): geometric mean of the per-seed "
+        "ratios [95 % percentile bootstrap CI], seeds in parentheses. **Bold** with the better model named: "
+        f"resolved by the report's rule (CI excludes 1 and Wilcoxon p < {stats.ALPHA:g}); ‡: still p < "
+        f"{stats.ALPHA:g} after Holm's adjustment for the map's {n_tests} comparisons (with that many tests, "
+        f"about {stats.ALPHA * n_tests:.1f} would pass p < {stats.ALPHA:g} by chance if the penalty did nothing). "
+        "Columns: the paper's scenarios (in distribution), its transfer across the contact normal, and the "
+        "largest circle radius held out (extrapolation in radius).",
+        "",
+        header,
+        rule,
+    ]
+    for regime in regimes:
+        row = []
+        for scenario in scenarios:
+            entry = by_key.get((regime, scenario))
+            row.append(_map_cell(entry) if entry else "—")
+        lines.append(f"| `{regime}` | " + " | ".join(row) + " |")
+    lines += [
+        "",
+        "Violation rate (fraction of in-contact test samples with uᵀJ_c q̈ < 0), FFNN → PGNN, means over seeds:",
+        "",
+        header,
+        rule,
+    ]
+    for regime in regimes:
+        row = []
+        for scenario in scenarios:
+            entry = by_key.get((regime, scenario))
+            ffnn, pgnn = (entry.violation.get(m) if entry else None for m in ("ffnn", "pgnn"))
+            if ffnn is None or pgnn is None or ffnn.mean is None or pgnn.mean is None:
+                row.append("—")
+            else:
+                row.append(f"{stats.format_number(ffnn.mean, 3)} → {stats.format_number(pgnn.mean, 3)}")
+        lines.append(f"| `{regime}` | " + " | ".join(row) + " |")
+    if figure:
+        lines += ["", f"![conditions map]({figure})"]
+    return [*lines, ""]
+
+
+def _map_cell(entry: MapEntry) -> str:
+    text = f"{stats.format_estimate(entry.ratio.ratio, entry.ratio.ci, 3)} ({entry.ratio.n})"
+    if entry.resolved:
+        better = "PGNN" if entry.ratio.ratio > 1 else "FFNN"
+        text = f"**{text} {better}**" + (" ‡" if entry.resolved_after_holm else "")
+    return text
+
+
+def conditions_heatmap(entries: list[MapEntry], path: pathlib.Path) -> None:
+    """The map as a heat map of log2(FFNN / PGNN): orange where PGNN is better, grey-blue where FFNN is."""
+    regimes = list(dict.fromkeys(e.regime for e in entries))
+    scenarios = [s for s in CONDITION_SCENARIOS if any(e.scenario == s for e in entries)]
+    grid = np.full((len(regimes), len(scenarios)), np.nan)
+    by_key = {(e.regime, e.scenario): e for e in entries}
+    for i, regime in enumerate(regimes):
+        for j, scenario in enumerate(scenarios):
+            entry = by_key.get((regime, scenario))
+            if entry is not None and entry.ratio.ratio:
+                grid[i, j] = np.log2(entry.ratio.ratio)
+    limit = max(float(np.nanmax(np.abs(grid))) if np.isfinite(grid).any() else 1.0, 0.25)
+    fig, ax = plt.subplots(figsize=(1.5 + 1.45 * len(scenarios), 1.2 + 0.75 * len(regimes)))
+    image = ax.imshow(grid, cmap="PuOr_r", vmin=-limit, vmax=limit, aspect="auto")
+    for i, regime in enumerate(regimes):
+        for j, scenario in enumerate(scenarios):
+            entry = by_key.get((regime, scenario))
+            if entry is None or entry.ratio.ratio is None:
+                continue
+            text = stats.format_number(entry.ratio.ratio, 3)
+            if entry.ratio.ci is not None:
+                low, high = (stats.format_number(v, 2) for v in (entry.ratio.ci.low, entry.ratio.ci.high))
+                text += f"\n[{low}, {high}]"
+            weight = "bold" if entry.resolved else "normal"
+            ax.text(j, i, text + (" ‡" if entry.resolved_after_holm else ""), ha="center", va="center",
+                    fontsize=7, fontweight=weight)
+            if entry.resolved:
+                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, linewidth=2, edgecolor="black"))
+    ax.set_xticks(range(len(scenarios)), [SCENARIO_LABELS.get(s, s) for s in scenarios], rotation=25, ha="right",
+                  fontsize=8)
+    ax.set_yticks(range(len(regimes)), regimes, fontsize=8)
+    bar = fig.colorbar(image, ax=ax)
+    bar.set_label("log2(FFNN / PGNN nMSE); > 0: PGNN better", fontsize=8)
+    ax.set_title("FFNN / PGNN test nMSE [95 % CI]; boxed: resolved", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@dataclasses.dataclass(frozen=True)
+class EfficiencyPoint:
+    trajectories: int  # training + validation trajectories of the trained-on env
+    cell: Cell
+
+
+def efficiency_series(cells: list[Cell], runs: list[Run], regime: str) -> dict[str, dict[str, list[EfficiencyPoint]]]:
+    """Base scenario -> model -> its points in increasing training trajectories.
+
+    For the scenarios with data-efficiency cells (``data.train_trajectories``) in ``regime``; the full-data
+    point is the scenario's own cell.
+    """
+    in_regime = [c for c in cells if c.regime == regime]
+    reduced = [c for c in in_regime if c.train_trajectories is not None]
+    series: dict[str, dict[str, list[EfficiencyPoint]]] = {}
+    for base in sorted({c.base_scenario for c in reduced}):
+        full_size = _full_size(runs, regime, base)
+        per_model: dict[str, list[EfficiencyPoint]] = {}
+        for model in EFFICIENCY_MODELS:
+            points = [
+                EfficiencyPoint(c.train_trajectories, c)
+                for c in reduced
+                if c.base_scenario == base and c.model == model and c.schedule in ("-", PAPER_SCHEDULE)
+            ]
+            full = main_cell(in_regime, base, model)
+            if full is not None and full_size is not None:
+                points.append(EfficiencyPoint(full_size, full))
+            if points:
+                per_model[model] = sorted(points, key=lambda p: p.trajectories)
+        series[base] = per_model
+    return series
+
+
+def _full_size(runs: list[Run], regime: str, scenario: str) -> int | None:
+    """Training + validation trajectories of ``scenario``'s full-data runs (results.json ``n_trajectories``)."""
+    for run in runs:
+        counts = run.results.get("n_trajectories")
+        if run.regime == regime and run.scenario == scenario and isinstance(counts, dict):
+            return int(counts["train"]) + int(counts["val"])
+    return None
+
+
+def efficiency_markdown(
+    series: dict[str, dict[str, list[EfficiencyPoint]]], runs: list[Run], suffix: str, figure: str | None
+) -> list[str]:
+    """The "Data efficiency" section of one regime: nMSE and violation rate per model and size, FFNN / PGNN."""
+    if not series:
+        return []
+    lines = [
+        f"## Data efficiency{suffix}",
+        "",
+        "Trained on the first N of the 54 non-test trajectories (`data.train_trajectories`; nested subsets, "
+        "N = train + validation, 20 % of them, at least one, validating), tested on the same held-out "
+        "trajectories; the largest N is the scenario's own run. Each cell: mean over seeds [95 % CI]; the "
+        "ratio column: FFNN / PGNN of nMSE paired by seed, as in Tables 1 and 2.",
+        "",
+    ]
+    for base, per_model in series.items():
+        models = [m for m in EFFICIENCY_MODELS if m in per_model]
+        sizes = sorted({p.trajectories for points in per_model.values() for p in points})
+        columns = [f"{model_label(m)} nMSE" for m in models] + [f"{model_label(m)} violation rate" for m in models]
+        lines += [
+            f"{SCENARIO_LABELS.get(base, base)}:",
+            "",
+            "| N | seeds | " + " | ".join(columns) + " | FFNN / PGNN (nMSE) | verdict |",
+            "|---|---|" + "---|" * len(columns) + "---|---|",
+        ]
+        for size in sizes:
+            at = {m: next((p.cell for p in per_model[m] if p.trajectories == size), None) for m in models}
+            seeds = max((len(c.seeds) for c in at.values() if c is not None), default=0)
+            nmse = [at[m].metrics["nmse"].format() if at[m] else "—" for m in models]
+            violation = [at[m].metrics["violation_rate"].format(3) if at[m] else "—" for m in models]
+            scenario = next((c.scenario for c in at.values() if c is not None), base)
+            ratio = paired_ratio([r for r in runs if r.scenario == scenario], scenario, metric=RATIO_METRIC)
+            lines.append(
+                f"| {size} | {seeds} | " + " | ".join(nmse + violation)
+                + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {stats.verdict(ratio)} |"
+            )
+        lines.append("")
+    if figure:
+        lines += [f"![data efficiency]({figure})", ""]
+    return lines
+
+
+def efficiency_plot(series: dict[str, dict[str, list[EfficiencyPoint]]], title: str, path: pathlib.Path) -> None:
+    """nMSE (top) and violation rate (bottom) against training trajectories, per scenario; bands: 95 % CI."""
+    bases = list(series)
+    fig, axes = plt.subplots(2, len(bases), figsize=(4.4 * len(bases), 6.2), squeeze=False)
+    for col, base in enumerate(bases):
+        for row, metric, label in ((0, "nmse", "test nMSE"), (1, "violation_rate", "violation rate")):
+            ax = axes[row][col]
+            for model, points in series[base].items():
+                stats_ = [p.cell.metrics[metric] for p in points]
+                keep = [(p.trajectories, s) for p, s in zip(points, stats_, strict=True) if s.mean is not None]
+                if not keep:
+                    continue
+                x = np.array([k[0] for k in keep], dtype=float)
+                mean = np.array([k[1].mean for k in keep])
+                low = np.array([k[1].ci.low if k[1].ci else k[1].mean for k in keep])
+                high = np.array([k[1].ci.high if k[1].ci else k[1].mean for k in keep])
+                colour = EFFICIENCY_COLOURS.get(model)
+                ax.plot(x, mean, marker="o", color=colour, label=model_label(model))
+                ax.fill_between(x, low, high, color=colour, alpha=0.2, linewidth=0)
+            ax.set_xscale("log")
+            if metric == "nmse":
+                ax.set_yscale("log")
+            ax.set_xlabel("training + validation trajectories")
+            ax.set_ylabel(label)
+            ax.set_title(f"{SCENARIO_LABELS.get(base, base)}: {label}", fontsize=9)
+            ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

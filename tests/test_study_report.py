@@ -1,0 +1,178 @@
+"""The study's report sections: runs scored as several cells, the conditions map, data efficiency.
+
+A hand-made sweep (results.json files written here with chosen values), so every number can be checked
+against one computed here with numpy or by hand.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from pgnn.report import report
+from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, collect
+from pgnn.reporting.statistics import holm_adjust
+
+SEEDS = range(6)
+# per-seed nMSE on each test env of a flat_and_transfer run: (regime, env, model) -> values
+# friction: PGNN half of FFNN on every seed on the flat plane (ratio exactly 2, Wilcoxon p = 2/64);
+# smooth: no consistent direction.
+NMSE = {
+    ("friction", "flat_horizontal", "ffnn"): [0.40, 0.50, 0.60, 0.44, 0.52, 0.48],
+    ("friction", "flat_horizontal", "pgnn"): [0.20, 0.25, 0.30, 0.22, 0.26, 0.24],
+    ("friction", "incline_horizontal", "ffnn"): [3.0, 3.1, 2.9, 3.3, 3.2, 3.0],
+    ("friction", "incline_horizontal", "pgnn"): [3.1, 3.0, 3.0, 3.2, 3.3, 2.9],
+    ("smooth", "flat_horizontal", "ffnn"): [0.30, 0.20, 0.31, 0.25, 0.22, 0.27],
+    ("smooth", "flat_horizontal", "pgnn"): [0.28, 0.24, 0.29, 0.26, 0.21, 0.30],
+    ("smooth", "incline_horizontal", "ffnn"): [2.0, 2.2, 2.1, 1.9, 2.3, 2.0],
+    ("smooth", "incline_horizontal", "pgnn"): [2.1, 2.0, 2.2, 2.0, 2.1, 2.2],
+}
+CELLS = {"flat": "flat_horizontal", "flat_to_incline": "incline_horizontal"}
+# data efficiency on the smooth flat plane: (N, model) -> nMSE per seed
+EFFICIENCY = {
+    (2, "ffnn"): [0.9, 1.1, 1.0, 0.95, 1.05, 1.0],
+    (2, "pgnn"): [0.8, 0.9, 0.85, 0.7, 0.95, 0.9],
+    (5, "ffnn"): [0.6, 0.7, 0.65, 0.62, 0.68, 0.66],
+    (5, "pgnn"): [0.61, 0.69, 0.66, 0.6, 0.7, 0.64],
+}
+
+
+def _scores(nmse: float, violation: float) -> dict:
+    return {"nmse": nmse, "mse": 2 * nmse, "mse_phys": 3 * nmse, "violation_rate": violation}
+
+
+def _write(root: pathlib.Path, name: str, results: dict) -> pathlib.Path:
+    job = root / name
+    (job / ".hydra").mkdir(parents=True)
+    (job / ".hydra" / "config.yaml").write_text(json.dumps({"scenario": {"name": results["scenario"]}}))
+    (job / "results.json").write_text(json.dumps(results))
+    return job
+
+
+def _results(regime: str, scenario: str, model: str, seed: int, test: dict, **extra) -> dict:
+    return {
+        "status": "ok",
+        "format_version": RESULTS_FORMAT_VERSION,
+        "config_hash": f"{regime}-{scenario}-{model}-{seed}",
+        "scenario": scenario,
+        "regime": regime,
+        "model": model,
+        "protocol": "paper",
+        "penalty": {"used": model == "pgnn", "kind": "hinge", "second_order": False},
+        "lambda_schedule": {"name": "constant", "value": 50.0},
+        "seed": seed,
+        "split_seed": 0,
+        "batch_size": 16,
+        "train_envs": ["flat_horizontal"],
+        "dataset_hashes": {"flat_horizontal": f"{regime}-flat", "incline_horizontal": f"{regime}-incline"},
+        "n_trajectories": {"train": 43, "val": 11, "test": 66},
+        "test": test,
+        **extra,
+    }
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("study")
+    for regime in ("friction", "smooth"):
+        for model in ("ffnn", "pgnn"):
+            for seed in SEEDS:
+                per_env = {
+                    env: _scores(NMSE[(regime, env, model)][seed], 0.3 if model == "ffnn" else 0.01)
+                    for env in CELLS.values()
+                }
+                test = {**_scores(99.0, 0.5), "per_env": per_env}  # the pooled block is not any cell's
+                results = _results(
+                    regime, "flat_and_transfer", model, seed, test, cells=CELLS,
+                    test_envs=["flat_horizontal", "incline_horizontal"],
+                )  # fmt: skip
+                _write(root, f"{regime}/{model}/seed{seed}", results)
+    for (n, model), values in EFFICIENCY.items():
+        for seed, value in enumerate(values):
+            counts = {"train": n - max(round(0.2 * n), 1), "val": max(round(0.2 * n), 1), "test": 6}
+            results = _results(
+                "smooth", "flat", model, seed, _scores(value, 0.2), train_trajectories=n, n_trajectories=counts
+            )
+            results["dataset_hashes"] = {"flat_horizontal": "smooth-flat"}
+            _write(root, f"efficiency/n{n}/{model}/seed{seed}", results)
+    return root
+
+
+def _row(text: str, section: str, start: str) -> list[str]:
+    body = text.split(f"## {section}", 1)[1].split("\n## ", 1)[0]
+    line = next(line for line in body.splitlines() if line.startswith(start))
+    return [cell.strip() for cell in line.strip().strip("|").split("|")]
+
+
+def test_a_run_with_cells_is_scored_as_each_cell_on_that_env_alone(study):
+    sweep = collect([study])
+    views = [r for r in sweep.runs if r.results.get("trained_as") == "flat_and_transfer"]
+    assert len(views) == 2 * 2 * 6 * 2  # regimes x models x seeds x cells
+    one = next(r for r in views if r.regime == "friction" and r.model == "pgnn" and r.seed == 3)
+    same_run = [r for r in views if r.path == one.path]
+    assert sorted(r.scenario for r in same_run) == ["flat", "flat_to_incline"]
+    for view in same_run:
+        env = CELLS[view.scenario]
+        assert view.results["test"]["nmse"] == NMSE[("friction", env, "pgnn")][3]  # the env's own, not 99
+        assert view.results["test_envs"] == [env]
+    flat = next(r for r in same_run if r.scenario == "flat")
+    assert flat.results["dataset_hashes"] == {"flat_horizontal": "friction-flat"}  # as a flat run records
+
+
+def test_a_cell_naming_an_env_the_run_was_not_tested_on_is_skipped(tmp_path):
+    test = {**_scores(0.5, 0.1), "per_env": {"flat_horizontal": _scores(0.5, 0.1)}}
+    _write(tmp_path, "bad", _results("smooth", "flat_and_transfer", "ffnn", 0, test, cells=CELLS))
+    _write(tmp_path, "good", _results("smooth", "flat", "ffnn", 0, _scores(0.4, 0.1)))
+    sweep = collect([tmp_path])
+    assert [r.scenario for r in sweep.runs] == ["flat"]
+    assert "flat_to_incline" in sweep.skipped[0].reason and "incline_horizontal" in sweep.skipped[0].reason
+
+
+def test_the_conditions_map_is_the_paired_ratio_per_regime_and_scenario(study, tmp_path):
+    out = tmp_path / "report"
+    text = report([study], out).read_text()
+    assert (out / "conditions_map.png").stat().st_size > 0
+    section = text.split("## Conditions map", 1)[1].split("\n## ", 1)[0]
+    assert "Holm's adjustment for the map's 4 comparisons" in section
+    header = _row(text, "Conditions map", "| regime |")
+    assert header[1:] == ["Flat plane", "Flat → 45°"]
+    friction = _row(text, "Conditions map", "| `friction` |")
+    # FFNN / PGNN = 2 on every seed: geometric mean 2, resolved (p = 2/64 < 0.05) for PGNN; Holm multiplies
+    # the smallest of 4 p-values by 4: 0.125, so it does not survive (no ‡)
+    assert friction[1] == "**2 [2, 2] (6) PGNN**"
+    smooth = _row(text, "Conditions map", "| `smooth` |")
+    ratios = np.array(NMSE[("smooth", "flat_horizontal", "ffnn")]) / NMSE[("smooth", "flat_horizontal", "pgnn")]
+    shown = float(smooth[1].split(" ")[0])
+    assert shown == pytest.approx(np.exp(np.log(ratios).mean()), rel=2e-3) and "**" not in smooth[1]
+    ratios = (
+        np.array(NMSE[("friction", "incline_horizontal", "ffnn")]) / NMSE[("friction", "incline_horizontal", "pgnn")]
+    )
+    assert float(friction[2].split(" ")[0]) == pytest.approx(np.exp(np.log(ratios).mean()), rel=2e-3)
+    violation = section.split("Violation rate", 1)[1]
+    assert _row("## x\n" + violation, "x", "| `friction` |")[1] == "0.3 → 0.01"
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert {r["trained_as"] for r in rows if r["scenario"] == "flat_to_incline"} == {"flat_and_transfer"}
+
+
+def test_the_data_efficiency_table_has_every_size_and_the_full_data_point(study, tmp_path):
+    text = report([study], tmp_path / "report").read_text()
+    assert (tmp_path / "report" / "data_efficiency_smooth.png").stat().st_size > 0
+    for n in (2, 5):
+        cells = _row(text, "Data efficiency (regime `smooth`)", f"| {n} |")
+        assert cells[1] == "6"
+        for column, model in ((2, "ffnn"), (3, "pgnn")):
+            assert float(cells[column].split(" ")[0]) == pytest.approx(np.mean(EFFICIENCY[(n, model)]), rel=5e-4)
+    full = _row(text, "Data efficiency (regime `smooth`)", "| 54 |")  # 43 + 11: the conditions run
+    assert float(full[2].split(" ")[0]) == pytest.approx(np.mean(NMSE[("smooth", "flat_horizontal", "ffnn")]), rel=5e-4)
+    assert "flat (2 trajectories)" not in text.split("## Data efficiency", 1)[0]  # not among Tables 1/2's rows
+
+
+def test_holm_adjustment_worked_by_hand():
+    # sorted 0.01, 0.03, 0.04 of m = 3: 3 x 0.01 = 0.03; 2 x 0.03 = 0.06; 1 x 0.04 = 0.04 -> max(0.06, 0.04)
+    assert holm_adjust([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
+    assert holm_adjust([0.5, 0.9]) == [1.0, 1.0]  # capped at 1
+    assert holm_adjust([]) == []
