@@ -175,11 +175,6 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
     if checkpoint is None and not baseline:
         raise ConfigError(f"run {run_dir}: results.json names neither a checkpoint nor a baseline")
     network = DynamicsModule.load(str(checkpoint)) if checkpoint is not None else None
-    if network is not None and network.hparams.get("projection") is not None:
-        raise ConfigError(
-            f"run {run_dir}: a projected model (model.projection = {network.hparams['projection']!r}) needs J_c and "
-            "M⁻¹J_cᵀu at every state, which the closed-loop harness does not pass to a model; not rolled out"
-        )
 
     cfg = load_run_config(run_dir)
     datamodule = build_datamodule(cfg)
@@ -198,7 +193,7 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
         if network is not None:
             predict = _network_predictor(network)
         else:
-            predict = baseline_predictor(str(baseline), datamodule, env=env)
+            predict = _baseline_predictor(str(baseline), datamodule, env=env)
         test = [int(i) for i in datamodule.splits[env].test]
         per_env[env] = evaluate_model(
             predict=predict,
@@ -327,11 +322,40 @@ def _evaluate_or_error(run_dir: pathlib.Path, trajectories: int | None) -> dict 
 
 
 def _network_predictor(network: DynamicsModule) -> Predict:
-    """``DynamicsModule.predict`` on numpy float64 arrays (the network computes in float32)."""
+    """``DynamicsModule.predict`` on numpy float64 arrays (the network computes in float32).
 
-    def predict(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        inputs = (torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) for a in (q, qd, tau, u, phi))
-        return network.predict(*inputs).double().numpy()
+    The contact geometry goes to a projected model only: the others do not read it.
+    """
+    projected = network.projection is not None
+
+    def predict(
+        q: np.ndarray,
+        qd: np.ndarray,
+        tau: np.ndarray,
+        u: np.ndarray,
+        phi: np.ndarray,
+        *,
+        jc: np.ndarray,
+        minv_a: np.ndarray,
+        jdot_qd: np.ndarray,
+    ) -> np.ndarray:
+        inputs = [_tensor(a) for a in (q, qd, tau, u, phi)]
+        contact = {"jc": _tensor(jc), "minv_a": _tensor(minv_a), "jdot_qd": _tensor(jdot_qd)} if projected else {}
+        return network.predict(*inputs, **contact).double().numpy()
+
+    return predict
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+
+def _baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
+    """``baseline_predictor`` as a ``Predict``: a baseline reads none of the contact geometry."""
+    baseline = baseline_predictor(name, datamodule, env=env)
+
+    def predict(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact):
+        return baseline(q, qd, tau, u, phi)
 
     return predict
 

@@ -34,7 +34,9 @@ def test_budget_trains_a_fixed_number_of_epochs_and_tests_the_best_checkpoint():
     assert _compose("protocol=budget", "trainer.max_epochs=300").trainer.max_epochs == 300  # the command line wins
 
 
-@pytest.mark.parametrize("experiment", ["table1", "table2", "lambda_ablation", "evaluation"])
+@pytest.mark.parametrize(
+    "experiment", ["table1", "table2", "lambda_ablation", "evaluation", "conditions", "models", "data_efficiency"]
+)
 @pytest.mark.parametrize("protocol", ["paper", "budget"])
 def test_every_experiment_composes_with_both_protocols(experiment, protocol):
     cfg = _compose(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
@@ -59,3 +61,24 @@ def test_evaluation_sweeps_protocols_and_folds_into_distinct_job_directories():
     subdir = cfg.hydra.sweep.subdir
     for key in ("scenario", "model", "protocol", "split_seed", "seed"):
         assert f"{key}=" in subdir
+
+
+@pytest.mark.parametrize(
+    ("experiment", "jobs", "swept"),
+    [
+        ("conditions", 400, ("regime", "scenario", "model", "seed")),
+        ("models", 40, ("regime", "scenario", "model", "second_order", "lambda_schedule", "seed")),
+        ("data_efficiency", 240, ("regime", "scenario", "train_trajectories", "model", "seed")),
+    ],
+)
+def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs, swept):
+    for protocol in ("paper", "budget"):
+        cfg = _compose(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
+        count = 1
+        for value in cfg.hydra.sweeper.params.values():
+            count *= len(str(value).split(","))
+        assert count == jobs
+        # no time or process id in the path: the same command finds its finished jobs again
+        assert cfg.hydra.sweep.dir == f"outputs/study/{experiment}_{protocol}"
+        assert all(f"{key}=" in cfg.hydra.sweep.subdir for key in swept)
+        assert cfg.seed == 0 and cfg.lambda_schedule.name == "constant"

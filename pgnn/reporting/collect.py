@@ -15,7 +15,7 @@ from pgnn.errors import ConfigError
 RESULTS_FILE = "results.json"
 RESULTS_FORMAT_VERSION = 1  # the results.json format this report reads (pgnn.train writes it)
 ROLLOUTS_FILE = "rollouts.json"  # beside results.json: closed-loop rollouts of the run (python -m pgnn.rollouts)
-ROLLOUTS_FORMAT_VERSION = 1  # the rollouts.json format pgnn.rollouts writes and this report reads
+ROLLOUTS_FORMAT_VERSION = 2  # the rollouts.json format pgnn.rollouts writes and this report reads (2: traces)
 PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
 NO_REGIME = "—"  # the regime of a run whose results.json predates regimes
 PAPER_PROTOCOL = "paper"  # conf/protocol/paper.yaml: early stopping with patience 20

@@ -56,6 +56,13 @@ from pgnn.sim.rollout import _ContactScratch, _record_contact, plan_joint_path, 
 from pgnn.sim.scene import Scene, build_scene
 from pgnn.sim.spline import periodic_cubic_spline
 
+DIVERGENCE_THRESHOLD = 0.05  # m: the tip this far from MuJoCo's tip at the same instant has diverged
+OPEN_LOOP_HORIZONS = (1, 10, 100)  # simulation steps (1 ms, 10 ms = one 100 Hz sample, 100 ms)
+OPEN_LOOP_STRIDE = 10  # recorded samples between open-loop start points (every 100 ms at 100 Hz)
+# Re-simulation is the same computation on the same inputs (warm start off, so no hidden solver
+# state): it reproduces the recorded samples to round-off, far inside this bound (rad, rad/s, m).
+_REPRODUCTION_ATOL = 1e-9
+TRACE_DECIMALS = 6  # tip heights in the trace rounded to 1e-6 m: far below the mm scale of figures
 
 
 class Predict(Protocol):
@@ -79,15 +86,6 @@ class Predict(Protocol):
         minv_a: np.ndarray,
         jdot_qd: np.ndarray,
     ) -> np.ndarray: ...
-
-
-DIVERGENCE_THRESHOLD = 0.05  # m: the tip this far from MuJoCo's tip at the same instant has diverged
-OPEN_LOOP_HORIZONS = (1, 10, 100)  # simulation steps (1 ms, 10 ms = one 100 Hz sample, 100 ms)
-OPEN_LOOP_STRIDE = 10  # recorded samples between open-loop start points (every 100 ms at 100 Hz)
-# Re-simulation is the same computation on the same inputs (warm start off, so no hidden solver
-# state): it reproduces the recorded samples to round-off, far inside this bound (rad, rad/s, m).
-_REPRODUCTION_ATOL = 1e-9
-TRACE_DECIMALS = 6  # tip heights in the trace rounded to 1e-6 m: far below the mm scale of figures
 
 
 @dataclasses.dataclass(frozen=True)
