@@ -182,9 +182,7 @@ class ContactDataModule(L.LightningDataModule):
                 continue
             held_out = None
             if holdout == "largest_radius":
-                held_out = largest_radius_trajectories(
-                    n_trajectories, self.envs[name].circle.radii, name=f"env {name}"
-                )
+                held_out = largest_radius_trajectories(n_trajectories, self.envs[name].circle.radii, name=f"env {name}")
             self.splits[name] = split_trajectories(
                 n_trajectories,
                 test_fraction=test_fraction,

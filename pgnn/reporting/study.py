@@ -161,12 +161,20 @@ def conditions_heatmap(entries: list[MapEntry], path: pathlib.Path) -> None:
                 low, high = (stats.format_number(v, 2) for v in (entry.ratio.ci.low, entry.ratio.ci.high))
                 text += f"\n[{low}, {high}]"
             weight = "bold" if entry.resolved else "normal"
-            ax.text(j, i, text + (" ‡" if entry.resolved_after_holm else ""), ha="center", va="center",
-                    fontsize=7, fontweight=weight)
+            ax.text(
+                j,
+                i,
+                text + (" ‡" if entry.resolved_after_holm else ""),
+                ha="center",
+                va="center",
+                fontsize=7,
+                fontweight=weight,
+            )
             if entry.resolved:
                 ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, linewidth=2, edgecolor="black"))
-    ax.set_xticks(range(len(scenarios)), [SCENARIO_LABELS.get(s, s) for s in scenarios], rotation=25, ha="right",
-                  fontsize=8)
+    ax.set_xticks(
+        range(len(scenarios)), [SCENARIO_LABELS.get(s, s) for s in scenarios], rotation=25, ha="right", fontsize=8
+    )
     ax.set_yticks(range(len(regimes)), regimes, fontsize=8)
     bar = fig.colorbar(image, ax=ax)
     bar.set_label("log2(FFNN / PGNN nMSE); > 0: PGNN better", fontsize=8)
@@ -251,7 +259,8 @@ def efficiency_markdown(
             scenario = next((c.scenario for c in at.values() if c is not None), base)
             ratio = paired_ratio([r for r in runs if r.scenario == scenario], scenario, metric=RATIO_METRIC)
             lines.append(
-                f"| {size} | {seeds} | " + " | ".join(nmse + violation)
+                f"| {size} | {seeds} | "
+                + " | ".join(nmse + violation)
                 + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {stats.verdict(ratio)} |"
             )
         lines.append("")
