@@ -83,9 +83,9 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, truth_repor
     ]
     truth, seen = mujoco_predictor(scene), []
 
-    def recording(q, qd, tau, u, phi):
-        seen.append((u.copy(), phi.copy()))
-        return truth(q, qd, tau, u, phi)
+    def recording(q, qd, tau, u, phi, **contact):
+        seen.append({"q": q.copy(), "u": u.copy(), "phi": phi.copy(), **{k: v.copy() for k, v in contact.items()}})
+        return truth(q, qd, tau, u, phi, **contact)
 
     runs = closed_loop(predict=recording, scene=scene, env_cfg=env, references=references)
     for run, ref, rec in zip(runs, references, recorded, strict=True):
@@ -94,11 +94,12 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, truth_repor
         np.testing.assert_allclose(run.qd[rows], rec["qd_true"], rtol=0, atol=1e-10)
         np.testing.assert_allclose(run.tau[rows], rec["tau_true"], rtol=0, atol=1e-9)
         np.testing.assert_allclose(run.tip[rows], rec["tip_pos"], rtol=0, atol=1e-12)
-        # The model saw the contact normal and flag that the data generation recorded at those states.
-        u_seen = np.stack([seen[k][0][run.index] for k in rows])
-        phi_seen = np.array([seen[k][1][run.index] for k in rows])
-        np.testing.assert_allclose(u_seen, rec["u"], rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(phi_seen, rec["phi"])
+        # The model saw the contact inputs that the data generation recorded at those states (a
+        # projected model's J_c, M⁻¹J_cᵀu and J̇_c q̇ included), all rows of each batch in trajectory order.
+        seen_at = {key: np.stack([seen[k][key][run.index] for k in rows]) for key in seen[0]}
+        np.testing.assert_array_equal(seen_at["phi"], rec["phi"])
+        for key, atol in (("u", 1e-12), ("jc", 1e-12), ("minv_a", 1e-9), ("jdot_qd", 1e-9)):
+            np.testing.assert_allclose(seen_at[key], rec[key], rtol=0, atol=atol, err_msg=key)
         # The recorded penetration (tip_dist < 0, 100 Hz) is what the 1 kHz run reaches, to within one sample's motion.
         worst_recorded = -rec["tip_dist"].min() * 1e3
         worst_run = (scene.plane.surface_centre[2] - run.tip[:, 2]).max() * 1e3  # flat plane: depth = z0 - z
@@ -109,10 +110,10 @@ def test_wrong_models_score_clearly_worse(world, truth_report):
     env, scene, _, _, arrays = world
     truth = mujoco_predictor(scene)
 
-    def offset(q, qd, tau, u, phi):
+    def offset(q, qd, tau, u, phi, **contact):
         return truth(q, qd, tau, u, phi) + 0.5  # rad/s^2 on every joint
 
-    def frozen(q, qd, tau, u, phi):
+    def frozen(q, qd, tau, u, phi, **contact):
         return np.zeros_like(q)
 
     biased = evaluate_model(predict=offset, env_cfg=env, arrays=arrays, trajectories=range(N_TRAJ), scene=scene)
@@ -134,7 +135,7 @@ def test_non_finite_predictions_count_as_diverged_without_crashing(world):
     truth = mujoco_predictor(scene)
     calls = {"n": 0}
 
-    def blows_up(q, qd, tau, u, phi):
+    def blows_up(q, qd, tau, u, phi, **contact):
         qdd = truth(q, qd, tau, u, phi)
         calls["n"] += 1
         # From closed-loop step 50 on, row 0 is NaN in every batch of more than one row: trajectory 0

@@ -35,7 +35,8 @@ def test_budget_trains_a_fixed_number_of_epochs_and_tests_the_best_checkpoint():
 
 
 @pytest.mark.parametrize(
-    "experiment", ["table1", "table2", "lambda_ablation", "evaluation", "conditions", "models", "data_efficiency"]
+    "experiment",
+    ["table1", "table2", "lambda_ablation", "evaluation", "conditions", "models", "data_efficiency", "folds"],
 )
 @pytest.mark.parametrize("protocol", ["paper", "budget"])
 def test_every_experiment_composes_with_both_protocols(experiment, protocol):
@@ -69,6 +70,7 @@ def test_evaluation_sweeps_protocols_and_folds_into_distinct_job_directories():
         ("conditions", 400, ("regime", "scenario", "model", "seed")),
         ("models", 40, ("regime", "scenario", "model", "second_order", "lambda_schedule", "seed")),
         ("data_efficiency", 240, ("regime", "scenario", "train_trajectories", "model", "seed")),
+        ("folds", 32, ("regime", "scenario", "model", "split_seed", "seed")),
     ],
 )
 def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs, swept):

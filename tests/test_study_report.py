@@ -40,6 +40,8 @@ EFFICIENCY = {
     (5, "pgnn"): [0.61, 0.69, 0.66, 0.6, 0.7, 0.64],
 }
 
+FOLD1_NMSE = {("ffnn", 0): 0.5, ("ffnn", 1): 0.3, ("pgnn", 0): 0.25, ("pgnn", 1): 0.3}
+
 
 def _scores(nmse: float, violation: float) -> dict:
     return {"nmse": nmse, "mse": 2 * nmse, "mse_phys": 3 * nmse, "violation_rate": violation}
@@ -91,6 +93,13 @@ def study(tmp_path_factory) -> pathlib.Path:
                     test_envs=["flat_horizontal", "incline_horizontal"],
                 )  # fmt: skip
                 _write(root, f"{regime}/{model}/seed{seed}", results)
+    for (model, seed), value in FOLD1_NMSE.items():  # fold 1 of the smooth flat plane, seeds 0 and 1
+        per_env = {env: _scores(value, 0.1) for env in CELLS.values()}
+        results = _results(
+            "smooth", "flat_and_transfer", model, seed, {**_scores(99.0, 0.5), "per_env": per_env}, cells=CELLS
+        )
+        results["split_seed"] = 1
+        _write(root, f"fold1/{model}/seed{seed}", results)
     for (n, model), values in EFFICIENCY.items():
         for seed, value in enumerate(values):
             counts = {"train": n - max(round(0.2 * n), 1), "val": max(round(0.2 * n), 1), "test": 6}
@@ -110,7 +119,9 @@ def _row(text: str, section: str, start: str) -> list[str]:
 
 def test_a_run_with_cells_is_scored_as_each_cell_on_that_env_alone(study):
     sweep = collect([study])
-    views = [r for r in sweep.runs if r.results.get("trained_as") == "flat_and_transfer"]
+    views = [
+        r for r in sweep.runs if r.results.get("trained_as") == "flat_and_transfer" and r.results["split_seed"] == 0
+    ]
     assert len(views) == 2 * 2 * 6 * 2  # regimes x models x seeds x cells
     one = next(r for r in views if r.regime == "friction" and r.model == "pgnn" and r.seed == 3)
     same_run = [r for r in views if r.path == one.path]
@@ -176,3 +187,17 @@ def test_holm_adjustment_worked_by_hand():
     assert holm_adjust([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
     assert holm_adjust([0.5, 0.9]) == [1.0, 1.0]  # capped at 1
     assert holm_adjust([]) == []
+
+
+def test_the_folds_table_compares_folds_on_the_seeds_every_fold_ran(study, tmp_path):
+    text = report([study], tmp_path / "report").read_text()
+    section = text.split("## Folds (regime `smooth`)", 1)[1].split("\n## ", 1)[0]
+    assert "Flat plane (seeds 0, 1):" in section and "Flat → 45° (seeds 0, 1):" in section
+    ffnn = _row(text, "Folds (regime `smooth`)", "| FFNN |")
+    fold0 = np.mean(NMSE[("smooth", "flat_horizontal", "ffnn")][:2])  # seeds 0 and 1 only
+    assert float(ffnn[1]) == pytest.approx(fold0, rel=5e-4) and float(ffnn[2]) == pytest.approx(0.4)
+    assert float(ffnn[3]) == pytest.approx(max(fold0, 0.4) / min(fold0, 0.4), rel=2e-3)
+    ratio = _row(text, "Folds (regime `smooth`)", "| FFNN / PGNN |")
+    assert float(ratio[2]) == pytest.approx(np.sqrt((0.5 / 0.25) * (0.3 / 0.3)), rel=2e-3)  # geometric mean
+    conditions = _row(text, "Conditions map", "| `smooth` |")
+    assert "(6)" in conditions[1]  # fold 1's runs are not averaged into fold 0's cells

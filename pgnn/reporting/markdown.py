@@ -22,6 +22,7 @@ from pgnn.reporting.study import (
     conditions_markdown,
     efficiency_markdown,
     efficiency_series,
+    folds_markdown,
 )
 from pgnn.reporting.tables import (
     ABLATION_COLUMNS,
@@ -172,6 +173,8 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
         series = efficiency_series(cells, sweep.runs, regime)
         shown |= {id(p.cell) for per_model in series.values() for points in per_model.values() for p in points}
         lines += efficiency_markdown(series, runs, suffix, _inline(figures, efficiency_figure(regime, len(regimes))))
+        lines += folds_markdown(runs, suffix)
+        shown |= {id(c) for c in in_regime if c.split_seed not in (None, 0)}  # in the Folds section
     other = sorted(
         (c for c in cells if id(c) not in shown),
         key=lambda c: (c.regime, c.scenario, model_sort_key(c.model), c.schedule),

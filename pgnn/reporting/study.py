@@ -299,3 +299,57 @@ def efficiency_plot(series: dict[str, dict[str, list[EfficiencyPoint]]], title: 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
+    """The "Folds" section of one regime: each fold's mean nMSE per model, and FFNN / PGNN per fold.
+
+    Only the seeds that every fold ran are used (fold 0's other seeds are left out), so the columns differ by
+    the split alone. A scenario appears when some of its runs use another fold than 0 (``experiment=folds``).
+    """
+    full = [r for r in runs if r.train_trajectories is None and r.schedule in ("-", PAPER_SCHEDULE)]
+    bases = sorted({r.base_scenario for r in full if r.results.get("split_seed") not in (None, 0)})
+    if not bases:
+        return []
+    lines = [
+        f"## Folds{suffix}",
+        "",
+        "The same scenario on other trajectory splits (`data.split_seed`: disjoint test sets of 6 trajectories; "
+        "fold 0 is the split of every other table). Mean test nMSE over the seeds every fold ran, and the paired "
+        "FFNN / PGNN ratio (geometric mean over those seeds); the spread: largest / smallest fold mean.",
+        "",
+    ]
+    for base in bases:
+        mine = [r for r in full if r.base_scenario == base]
+        folds = sorted({int(r.results.get("split_seed") or 0) for r in mine})
+        seeds = set.intersection(*({r.seed for r in mine if int(r.results.get("split_seed") or 0) == f} for f in folds))
+        lines += [
+            f"{SCENARIO_LABELS.get(base, base)} (seeds {', '.join(str(s) for s in sorted(seeds, key=str))}):",
+            "",
+            "| model | " + " | ".join(f"fold {f}" for f in folds) + " | spread |",
+            "|---|" + "---|" * len(folds) + "---|",
+        ]
+        means: dict[str, list[float | None]] = {}
+        for model in ("ffnn", "pgnn"):
+            row = []
+            for fold in folds:
+                values = [
+                    r.results["test"].get("nmse")
+                    for r in mine
+                    if r.model == model and r.seed in seeds and int(r.results.get("split_seed") or 0) == fold
+                ]
+                values = [v for v in values if v is not None]
+                row.append(float(np.mean(values)) if values else None)
+            means[model] = row
+            present = [v for v in row if v is not None]
+            spread = stats.format_number(max(present) / min(present), 3) if present and min(present) > 0 else "—"
+            cells = [stats.format_number(v, 4) if v is not None else "—" for v in row]
+            lines.append(f"| {model_label(model)} | " + " | ".join(cells) + f" | {spread} |")
+        ratios = []
+        for fold in folds:
+            in_fold = [r for r in mine if r.seed in seeds and int(r.results.get("split_seed") or 0) == fold]
+            scenario = in_fold[0].scenario if in_fold else base  # "flat (fold 1)": the fold's own cells
+            ratio = paired_ratio(in_fold, scenario, metric=RATIO_METRIC)
+            ratios.append(stats.format_number(ratio.ratio, 3) if ratio.ratio is not None else "—")
+        lines += ["| FFNN / PGNN | " + " | ".join(ratios) + " | |", ""]
+    return lines

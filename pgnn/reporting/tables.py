@@ -141,6 +141,7 @@ class Cell:
     rollout_trajectories: list[int] = dataclasses.field(default_factory=list)  # test trajectories of each
     base_scenario: str = ""  # the scenario without its qualifiers (Run.base_scenario); "" = scenario
     train_trajectories: int | None = None  # data.train_trajectories of its runs; None: all
+    split_seed: int | None = 0  # data.split_seed (the fold) of its runs
 
 
 def rollout_value(run: Run, key: str) -> float | None:
@@ -177,6 +178,7 @@ def group(runs: list[Run]) -> list[Cell]:
                 rollout_trajectories=[int(r.rollouts.get("n_trajectories") or 0) for r in rolled],
                 base_scenario=members[0].base_scenario,
                 train_trajectories=members[0].train_trajectories,
+                split_seed=members[0].results.get("split_seed"),
             )
         )
     return cells
