@@ -23,6 +23,7 @@ from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles
 from pgnn.sim.closed_loop import (
     closed_loop,
     evaluate_model,
+    height_trace,
     mujoco_predictor,
     penetration,
     reference_trajectory,
@@ -49,6 +50,15 @@ def world():
 
 
 @pytest.fixture(scope="module")
+def references(world):
+    env, scene, circles, recorded, _ = world
+    return [
+        reference_trajectory(scene=scene, env_cfg=env, circle=c, recorded=r)
+        for c, r in zip(circles, recorded, strict=True)
+    ]
+
+
+@pytest.fixture(scope="module")
 def truth_report(world):
     env, scene, _, _, arrays = world
     return evaluate_model(
@@ -65,8 +75,8 @@ TRACKING_TOL_MM = 1e-6
 OPEN_LOOP_TOL_RAD = 1e-12
 
 
-def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, truth_report):
-    env, scene, circles, recorded, _ = world
+def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, references, truth_report):
+    env, scene, _, recorded, _ = world
     for m in truth_report["trajectories"]:
         assert m["tracking_rms_mm"] < TRACKING_TOL_MM, m
         assert m["tracking_max_mm"] < TRACKING_TOL_MM, m
@@ -77,10 +87,6 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, truth_repor
     json.dumps(truth_report, allow_nan=False)
 
     # Against the samples of rollout() itself (an independent mj_step loop), not the harness's reference.
-    references = [
-        reference_trajectory(scene=scene, env_cfg=env, circle=c, recorded=r)
-        for c, r in zip(circles, recorded, strict=True)
-    ]
     truth, seen = mujoco_predictor(scene), []
 
     def recording(q, qd, tau, u, phi, **contact):
@@ -104,6 +110,69 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, truth_repor
         worst_recorded = -rec["tip_dist"].min() * 1e3
         worst_run = (scene.plane.surface_centre[2] - run.tip[:, 2]).max() * 1e3  # flat plane: depth = z0 - z
         assert worst_recorded <= worst_run + 1e-9 and worst_run - worst_recorded < 0.2
+
+
+def test_contact_inputs_and_tip_heights_at_the_models_own_states(world, references):
+    """A biased model leaves MuJoCo's path; what the harness hands it is still MuJoCo's geometry at its own state."""
+    env, scene, *_ = world
+    assert float(env.phi.tolerance) == 0.0  # phi = 1 exactly while the collision sphere is in the plane
+    model, data = scene.model, mujoco.MjData(scene.model)
+    truth, seen = mujoco_predictor(scene), []
+
+    def offset(q, qd, tau, u, phi, **contact):
+        seen.append({"q": q.copy(), "qd": qd.copy(), "u": u.copy(), "phi": phi.copy(), **contact})
+        return truth(q, qd, tau, u, phi) + 0.5
+
+    runs = closed_loop(predict=offset, scene=scene, env_cfg=env, references=references)
+    surface_z = scene.plane.surface_centre[2]  # flat plane: height above it = z - surface_z
+    radius = model.geom_size[scene.tip_geom][0]
+    mass = np.zeros((model.nv, model.nv))
+    for run, ref in zip(runs, references, strict=True):
+        assert run.blow_up_step is None and np.abs(run.q - ref.q).max() > 1e-3  # not MuJoCo's states
+        tip_height, sphere_bottom = np.empty(len(run.q)), np.empty(len(run.q))
+        for k, q in enumerate(run.q):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            tip_height[k] = data.site_xpos[scene.tip_site][2] - surface_z
+            sphere_bottom[k] = data.geom_xpos[scene.tip_geom][2] - radius - surface_z
+        trace = height_trace(run=run, reference=ref, plane=scene.plane)
+        np.testing.assert_allclose(trace["model_height_m"], tip_height[:: ref.substeps], rtol=0, atol=5.1e-7)
+        contact_steps = 0
+        for k in range(ref.n_steps):
+            seen_k = {key: value[run.index] for key, value in seen[k].items()}
+            np.testing.assert_array_equal(seen_k["q"], run.q[k])
+            assert seen_k["phi"] == float(sphere_bottom[k] < 0), k
+            if not seen_k["phi"]:
+                assert not seen_k["jc"].any() and not seen_k["minv_a"].any() and not seen_k["jdot_qd"].any()
+                continue
+            contact_steps += 1
+            np.testing.assert_allclose(seen_k["u"], scene.plane.normal, rtol=0, atol=1e-12)
+            # M⁻¹J_cᵀu from a dense solve with MuJoCo's M at that state, not its sparse factorisation
+            data.qpos[:], data.qvel[:] = seen_k["q"], seen_k["qd"]
+            mujoco.mj_forward(model, data)
+            mujoco.mj_fullM(model, data, mass)
+            expected = np.linalg.solve(mass, seen_k["jc"].T @ seen_k["u"])
+            np.testing.assert_allclose(seen_k["minv_a"], expected, rtol=1e-9, atol=1e-12)
+        assert 0.2 * ref.n_steps < contact_steps < 0.8 * ref.n_steps  # the circle presses in and lifts off
+
+
+def test_tip_height_trace_at_the_sample_rate(world, truth_report):
+    env, scene, _, recorded, _ = world
+    surface_z = scene.plane.surface_centre[2]
+    for m, rec in zip(truth_report["trajectories"], recorded, strict=True):
+        trace, n = m["trace"], len(rec["t"])
+        assert set(trace) == {"t_s", "reference_height_m", "model_height_m"}
+        assert all(len(v) == n + 1 for v in trace.values())  # the recorded samples' instants and the end
+        np.testing.assert_allclose(trace["t_s"][:n], rec["t"], rtol=0, atol=1e-12)
+        assert trace["t_s"][-1] == pytest.approx(float(env.period_s))
+        reference, model = np.array(trace["reference_height_m"]), np.array(trace["model_height_m"])
+        np.testing.assert_allclose(reference[:n], rec["tip_pos"][:, 2] - surface_z, rtol=0, atol=5.1e-7)
+        np.testing.assert_array_equal(model, reference)  # MuJoCo's dynamics through the harness: MuJoCo's tip
+        contact = rec["phi"] > 0.5
+        assert contact.any() and (~contact).any()
+        # in contact the apex is in the plane, by at most a few mm (the press depth); free, it is above it
+        assert np.all(reference[:n][contact] < 0) and np.all(reference[:n][contact] > -5e-3)
+        assert np.all(reference[:n][~contact] >= 0)
 
 
 def test_wrong_models_score_clearly_worse(world, truth_report):

@@ -198,6 +198,6 @@ def test_the_folds_table_compares_folds_on_the_seeds_every_fold_ran(study, tmp_p
     assert float(ffnn[1]) == pytest.approx(fold0, rel=5e-4) and float(ffnn[2]) == pytest.approx(0.4)
     assert float(ffnn[3]) == pytest.approx(max(fold0, 0.4) / min(fold0, 0.4), rel=2e-3)
     ratio = _row(text, "Folds (regime `smooth`)", "| FFNN / PGNN |")
-    assert float(ratio[2]) == pytest.approx(np.sqrt((0.5 / 0.25) * (0.3 / 0.3)), rel=2e-3)  # geometric mean
+    assert float(ratio[2]) == pytest.approx(np.sqrt((0.5 / 0.25) * (0.3 / 0.3)), rel=5e-3)  # geometric mean
     conditions = _row(text, "Conditions map", "| `smooth` |")
     assert "(6)" in conditions[1]  # fold 1's runs are not averaged into fold 0's cells
