@@ -1,7 +1,8 @@
 """``python -m pgnn.rollouts``: closed-loop rollouts of real tiny runs, written beside their results.json.
 
-Two runs of tests/test_train.py's tiny env (10 one-second trajectories, 1 test trajectory): a
-2-epoch PGNN (a checkpoint) and ``model=rigid_body`` (a baseline, nothing trained). Each gets
+Three runs of tests/test_train.py's tiny env (10 one-second trajectories, 1 test trajectory): a
+2-epoch PGNN (a checkpoint), a 2-epoch ``model=projected`` (a checkpoint whose predictions need
+J_c and M⁻¹J_cᵀu) and ``model=rigid_body`` (a baseline, nothing trained). Each gets
 ``.hydra/config.yaml`` as Hydra writes it for ``python -m pgnn.train``.
 """
 
@@ -17,6 +18,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from conftest import REPO
 from omegaconf import OmegaConf, open_dict
 from test_train import make_cfg
@@ -24,10 +26,14 @@ from test_train import make_cfg
 import pgnn.train as train_mod
 from pgnn import rollouts
 from pgnn.modules import baselines
+from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.losses import PROJECTION_MARGIN
+from pgnn.modules.physical import PhysicalDynamics
 from pgnn.reporting import tables
 from pgnn.sim import closed_loop
 
 ENV = "flat_horizontal"
+RUNS = ("pgnn", "projected", "rigid_body")  # sorted, as the command lists them
 
 
 def _train(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str) -> dict:
@@ -46,6 +52,7 @@ def _train(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str) -> dict:
 def sweep(tmp_path_factory, data_dir) -> pathlib.Path:
     root = tmp_path_factory.mktemp("rollouts") / "sweep"
     _train(root / "pgnn", data_dir, "seed=0")
+    _train(root / "projected", data_dir, "model=projected", "seed=0")
     _train(root / "rigid_body", data_dir, "model=rigid_body")
     return root
 
@@ -73,7 +80,7 @@ def _numbers(obj):
 def test_every_run_gets_rollouts_json_with_finite_metrics(sweep, rolled):
     assert rolled.returncode == 0, rolled.stderr
     written = {}
-    for name in ("pgnn", "rigid_body"):
+    for name in RUNS:
         results = json.loads((sweep / name / "results.json").read_text())
         data = json.loads((sweep / name / "rollouts.json").read_text())
         written[name] = data
@@ -87,7 +94,13 @@ def test_every_run_gets_rollouts_json_with_finite_metrics(sweep, rolled):
         assert set(mean["open_loop_q_rms_rad"]) == {"1", "10", "100"}
         assert all(v is not None and v > 0 for v in mean["open_loop_q_rms_rad"].values())
         assert mean == data["per_env"][ENV]["mean"]  # one env: the pooled mean is the env's
+        # the tip-height trace at the 100 Hz sample rate: 1 s of samples and the end state
+        trace = data["per_env"][ENV]["trajectories"][0]["trace"]
+        assert set(trace) == {"t_s", "reference_height_m", "model_height_m"}
+        assert all(len(v) == 101 for v in trace.values()) and trace["t_s"][:3] == [0.0, 0.01, 0.02]
+        assert trace["t_s"][-1] == 1.0
     assert written["pgnn"]["checkpoint"].endswith(".ckpt") and written["rigid_body"]["checkpoint"] == ""
+    assert written["projected"]["checkpoint"].endswith(".ckpt")
     # the same test trajectory, so MuJoCo's own penetration is the same reference for both
     pgnn_traj, rigid_traj = (written[n]["per_env"][ENV]["trajectories"][0] for n in ("pgnn", "rigid_body"))
     assert pgnn_traj["index"] == rigid_traj["index"]
@@ -97,11 +110,42 @@ def test_every_run_gets_rollouts_json_with_finite_metrics(sweep, rolled):
     # contact-free MuJoCo dynamics track MuJoCo within millimetres over one second (measured 1.3 mm)
     assert written["rigid_body"]["mean"]["tracking_rms_mm"] < 20 and not rigid_traj["diverged"]
     lines = rolled.stdout.splitlines()
-    assert lines[-1] == "2 runs evaluated, 0 up to date (skipped), 0 failed"
+    assert lines[-1] == "3 runs evaluated, 0 up to date (skipped), 0 failed"
     header = next(i for i, line in enumerate(lines) if line.startswith("run "))
     assert "tracking RMS (mm)" in lines[header] and "diverged fraction" in lines[header]
     table = lines[header + 1 : -1]
-    assert [row.split()[1] for row in table] == ["pgnn", "rigid_body"] and all("evaluated" in r for r in table)
+    assert [row.split()[1] for row in table] == list(RUNS) and all("evaluated" in r for r in table)
+
+
+def test_a_projected_model_is_rolled_out_through_its_projection(sweep):
+    """In contact, what the harness integrates satisfies the projection's constraint with the harness's J_c."""
+    run = sweep / "projected"
+    network = DynamicsModule.load(str(rollouts.checkpoint_path(run, json.loads((run / "results.json").read_text()))))
+    assert network.projection == "mass" and not network.hparams.get("second_order")
+    datamodule = train_mod.build_datamodule(rollouts.load_run_config(run))
+    datamodule.setup("fit")
+    network_predict, seen = rollouts._network_predictor(network), []
+    unprojected = PhysicalDynamics(network.net, network.normaliser)
+
+    def recording(q, qd, tau, u, phi, **contact):
+        qdd = network_predict(q, qd, tau, u, phi, **contact)
+        raw = unprojected(*(torch.from_numpy(a).float() for a in (q, qd, tau, u, phi))).double().numpy()
+        seen.append((u, phi, contact["jc"], qdd, raw))
+        return qdd
+
+    closed_loop.evaluate_model(
+        predict=recording,
+        env_cfg=datamodule.envs[ENV],
+        arrays=datamodule.datasets[ENV].arrays,
+        trajectories=[int(datamodule.splits[ENV].test[0])],
+    )
+    u, phi, jc, qdd, raw = (np.concatenate(arrays) for arrays in zip(*seen, strict=True))
+    contact = phi > 0.5
+    s, s_raw = (np.einsum("bi,bij,bj->b", u, jc, a)[contact] for a in (qdd, raw))  # uᵀJ_c q̈, m/s²
+    assert contact.mean() > 0.3
+    assert (s_raw < PROJECTION_MARGIN).mean() > 0.05  # the network alone accelerates into the plane ...
+    assert s.min() > PROJECTION_MARGIN - 1e-3  # ... its projection does not (float32 arithmetic)
+    np.testing.assert_array_equal(qdd[~contact], raw[~contact])  # free: the projection leaves it as it is
 
 
 def test_a_second_call_skips_up_to_date_runs(sweep, rolled, capsys):
@@ -109,7 +153,7 @@ def test_a_second_call_skips_up_to_date_runs(sweep, rolled, capsys):
     before = {p: p.read_text() for p in sweep.rglob("rollouts.json")}
     rollouts.main([str(sweep), "--trajectories", "1"])
     out = capsys.readouterr().out
-    assert out.splitlines()[-1] == "0 runs evaluated, 2 up to date (skipped), 0 failed" and "up to date" in out
+    assert out.splitlines()[-1] == "0 runs evaluated, 3 up to date (skipped), 0 failed" and "up to date" in out
     assert {p: p.read_text() for p in sweep.rglob("rollouts.json")} == before
     results = json.loads((sweep / "pgnn" / "results.json").read_text())
     assert rollouts.is_up_to_date(sweep / "pgnn", results, rollouts.settings(1))

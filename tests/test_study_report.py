@@ -32,6 +32,7 @@ NMSE = {
     ("smooth", "incline_horizontal", "pgnn"): [2.1, 2.0, 2.2, 2.0, 2.1, 2.2],
 }
 CELLS = {"flat": "flat_horizontal", "flat_to_incline": "incline_horizontal"}
+CELLS_CONFIG = {scenario: [env] for scenario, env in CELLS.items()}  # as conf/scenario/flat_and_transfer.yaml
 # data efficiency on the smooth flat plane: (N, model) -> nMSE per seed
 EFFICIENCY = {
     (2, "ffnn"): [0.9, 1.1, 1.0, 0.95, 1.05, 1.0],
@@ -89,7 +90,7 @@ def study(tmp_path_factory) -> pathlib.Path:
                 }
                 test = {**_scores(99.0, 0.5), "per_env": per_env}  # the pooled block is not any cell's
                 results = _results(
-                    regime, "flat_and_transfer", model, seed, test, cells=CELLS,
+                    regime, "flat_and_transfer", model, seed, test, cells=CELLS_CONFIG,
                     test_envs=["flat_horizontal", "incline_horizontal"],
                 )  # fmt: skip
                 _write(root, f"{regime}/{model}/seed{seed}", results)
@@ -126,6 +127,7 @@ def test_a_run_with_cells_is_scored_as_each_cell_on_that_env_alone(study):
     one = next(r for r in views if r.regime == "friction" and r.model == "pgnn" and r.seed == 3)
     same_run = [r for r in views if r.path == one.path]
     assert sorted(r.scenario for r in same_run) == ["flat", "flat_to_incline"]
+    assert sweep.finished_jobs == 2 * 2 * 6 + 4 + 4 * 6  # one job per run, not per cell
     for view in same_run:
         env = CELLS[view.scenario]
         assert view.results["test"]["nmse"] == NMSE[("friction", env, "pgnn")][3]  # the env's own, not 99
@@ -136,7 +138,7 @@ def test_a_run_with_cells_is_scored_as_each_cell_on_that_env_alone(study):
 
 def test_a_cell_naming_an_env_the_run_was_not_tested_on_is_skipped(tmp_path):
     test = {**_scores(0.5, 0.1), "per_env": {"flat_horizontal": _scores(0.5, 0.1)}}
-    _write(tmp_path, "bad", _results("smooth", "flat_and_transfer", "ffnn", 0, test, cells=CELLS))
+    _write(tmp_path, "bad", _results("smooth", "flat_and_transfer", "ffnn", 0, test, cells=CELLS_CONFIG))
     _write(tmp_path, "good", _results("smooth", "flat", "ffnn", 0, _scores(0.4, 0.1)))
     sweep = collect([tmp_path])
     assert [r.scenario for r in sweep.runs] == ["flat"]

@@ -11,6 +11,6 @@ defaults:
 name: flat_and_transfer
 train: [flat_horizontal]
 test: [flat_horizontal, incline_horizontal]
-cells:                     # report scenario -> the test envs it is scored on
+cells:                     # report scenario -> [the test env it is scored on]
   flat: [flat_horizontal]
   flat_to_incline: [incline_horizontal]

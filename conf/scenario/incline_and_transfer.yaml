@@ -9,6 +9,6 @@ defaults:
 name: incline_and_transfer
 train: [incline_horizontal]
 test: [incline_horizontal, flat_horizontal]
-cells:                     # report scenario -> the test envs it is scored on
+cells:                     # report scenario -> [the test env it is scored on]
   incline: [incline_horizontal]
   incline_to_flat: [flat_horizontal]

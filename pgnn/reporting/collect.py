@@ -158,7 +158,8 @@ class Sweep:
 
     @property
     def finished_jobs(self) -> int:
-        return len(self.runs) + len(self.repeats)
+        """Jobs with a usable result: a run scored as several cells (``cell_views``) is one job."""
+        return len({r.path for r in self.runs} | {r.path for r in self.repeats})
 
 
 def collect(directories: list[pathlib.Path]) -> Sweep:
@@ -218,8 +219,8 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
 def cell_views(run: Run) -> tuple[list[Run], str | None]:
     """The run as the report's scenarios see it: itself, or one view per entry of its ``cells``.
 
-    A run whose scenario names ``cells`` (``conf/scenario/flat_and_transfer.yaml``: ``flat: flat_horizontal``,
-    ``flat_to_incline: incline_horizontal``) was tested on several environments in one go; each view is that
+    A run whose scenario names ``cells`` (``conf/scenario/flat_and_transfer.yaml``: ``flat: [flat_horizontal]``,
+    ``flat_to_incline: [incline_horizontal]``) was tested on several environments in one go; each view is that
     run scored as the named scenario on that environment alone: its ``test`` block (and its rollouts' mean)
     is the environment's own (``per_env``), ``test_envs`` is that environment and ``trained_as`` names the
     scenario that trained it. The training is the same for every view: one run gives several cells.
@@ -231,7 +232,10 @@ def cell_views(run: Run) -> tuple[list[Run], str | None]:
     if not cells:
         return [run], None
     views = []
-    for scenario, env in cells.items():
+    for scenario, envs in cells.items():
+        env = envs if isinstance(envs, str) else (envs[0] if len(envs) == 1 else None)
+        if env is None:  # the per-env blocks of several envs cannot be pooled again from their means
+            return [], f"cells names {scenario!r} -> {envs!r}: a cell is scored on one test env"
         scores = (run.results["test"].get("per_env") or {}).get(env)
         if not isinstance(scores, dict):
             return [], f"cells names {scenario!r} -> {env!r}, which the run was not tested on"
