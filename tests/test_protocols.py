@@ -71,6 +71,7 @@ def test_evaluation_sweeps_protocols_and_folds_into_distinct_job_directories():
         ("models", 40, ("regime", "scenario", "model", "second_order", "lambda_schedule", "seed")),
         ("data_efficiency", 240, ("regime", "scenario", "train_trajectories", "model", "seed")),
         ("folds", 32, ("regime", "scenario", "model", "split_seed", "seed")),
+        ("conditions_baselines", 60, ("regime", "scenario", "model")),
     ],
 )
 def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs, swept):
