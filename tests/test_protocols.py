@@ -82,6 +82,7 @@ def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs,
             count *= len(str(value).split(","))
         assert count == jobs
         # no time or process id in the path: the same command finds its finished jobs again
-        assert cfg.hydra.sweep.dir == f"outputs/study/{experiment}_{protocol}"
+        trained = experiment != "conditions_baselines"  # a baseline trains nothing: no protocol in its name
+        assert cfg.hydra.sweep.dir == f"outputs/study/{experiment}" + (f"_{protocol}" if trained else "")
         assert all(f"{key}=" in cfg.hydra.sweep.subdir for key in swept)
         assert cfg.seed == 0 and cfg.lambda_schedule.name == "constant"
