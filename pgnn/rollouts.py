@@ -354,7 +354,9 @@ def _baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
     """``baseline_predictor`` as a ``Predict``: a baseline reads none of the contact geometry."""
     baseline = baseline_predictor(name, datamodule, env=env)
 
-    def predict(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact):
+    def predict(
+        q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact: np.ndarray
+    ) -> np.ndarray:
         return baseline(q, qd, tau, u, phi)
 
     return predict

@@ -250,7 +250,9 @@ def _record_contact(scene: Scene, data: mujoco.MjData, out: dict, j: int, scratc
     model = scene.model
     out["tip_pos"][j] = data.site_xpos[scene.tip_site]
     point = None
-    for c in data.contact[: data.ncon]:
+    # by index: ending an iteration over data.contact raises inside the bindings, ~65 us per call without contact
+    for i in range(data.ncon):
+        c = data.contact[i]
         pair = {int(c.geom[0]), int(c.geom[1])}
         if pair != {scene.tip_geom, scene.plane_geom}:
             continue
