@@ -16,13 +16,21 @@ from pgnn.reporting.collect import collect
 from pgnn.reporting.figures import ablation_plots, table_bars
 from pgnn.reporting.markdown import (
     CONDITIONS_FIGURE,
+    TIP_HEIGHT_FIGURE,
     efficiency_figure,
     regime_file_suffix,
     regimes_of,
     report_markdown,
     results_csv,
 )
-from pgnn.reporting.study import conditions_heatmap, conditions_map, efficiency_plot, efficiency_series
+from pgnn.reporting.study import (
+    conditions_heatmap,
+    conditions_map,
+    efficiency_plot,
+    efficiency_series,
+    tip_height_examples,
+    tip_height_figure,
+)
 from pgnn.reporting.tables import (
     PAPER_TABLE1,
     PAPER_TABLE2,
@@ -44,6 +52,10 @@ def report(directories: list[pathlib.Path], out: pathlib.Path | None = None) -> 
     if entries:
         conditions_heatmap(entries, out / CONDITIONS_FIGURE)
         figures.append(CONDITIONS_FIGURE)
+    examples = tip_height_examples(sweep.runs)
+    if examples:
+        tip_height_figure(examples, out / TIP_HEIGHT_FIGURE)
+        figures.append(TIP_HEIGHT_FIGURE)
     regimes = regimes_of(cells)
     for regime in regimes:  # one set of figures per contact regime, named after it when there are several
         in_regime = [c for c in cells if c.regime == regime]

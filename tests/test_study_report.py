@@ -9,13 +9,15 @@ from __future__ import annotations
 import csv
 import json
 import pathlib
+import shutil
 
 import numpy as np
 import pytest
 
 from pgnn.report import report
-from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, collect
+from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION, collect
 from pgnn.reporting.statistics import holm_adjust
+from pgnn.reporting.study import tip_height_examples
 
 SEEDS = range(6)
 # per-seed nMSE on each test env of a flat_and_transfer run: (regime, env, model) -> values
@@ -203,3 +205,40 @@ def test_the_folds_table_compares_folds_on_the_seeds_every_fold_ran(study, tmp_p
     assert float(ratio[2]) == pytest.approx(np.sqrt((0.5 / 0.25) * (0.3 / 0.3)), rel=5e-3)  # geometric mean
     conditions = _row(text, "Conditions map", "| `smooth` |")
     assert "(6)" in conditions[1]  # fold 1's runs are not averaged into fold 0's cells
+
+
+def _trace_rollouts(results: dict, offset_m: float) -> dict:
+    t = [0.0, 0.01, 0.02]
+    trajectory = {
+        "index": 7,
+        "time_to_divergence_s": None,
+        "trace": {"t_s": t, "reference_height_m": [0.0, -0.001, 0.0], "model_height_m": [offset_m] * 3},
+    }
+    mean = {"tracking_rms_mm": 1.0}
+    return {
+        "format_version": ROLLOUTS_FORMAT_VERSION,
+        "checkpoint": "",
+        "config_hash": results["config_hash"],
+        "n_trajectories": 1,
+        "mean": mean,
+        "per_env": {"flat_horizontal": {"trajectories": [trajectory], "mean": mean}},
+    }
+
+
+def test_the_tip_height_example_is_one_trajectory_of_the_lowest_seed_both_models_rolled_out(study, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    for model, seed in (("ffnn", 0), ("ffnn", 1), ("pgnn", 1), ("pgnn", 2)):  # seed 1: the lowest both have
+        job = copy / "smooth" / model / f"seed{seed}"
+        results = json.loads((job / "results.json").read_text())
+        offset = 0.002 if model == "ffnn" else 0.001
+        (job / ROLLOUTS_FILE).write_text(json.dumps(_trace_rollouts(results, offset + seed * 1e-4)))
+    examples = tip_height_examples(collect([copy]).runs)
+    assert list(examples) == ["smooth"]  # friction has no rollouts
+    example = examples["smooth"]
+    assert (example["scenario"], example["seed"], example["index"]) == ("flat", 1, 7)  # no 45° rollouts: flat
+    assert example["traces"]["ffnn"]["model_height_m"] == [0.0021] * 3
+    assert example["traces"]["pgnn"]["model_height_m"] == [0.0011] * 3
+    text = report([copy], tmp_path / "report").read_text()
+    assert "![tip height](rollout_tip_height.png)" in text
+    assert (tmp_path / "report" / "rollout_tip_height.png").stat().st_size > 0

@@ -151,6 +151,17 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
     lines += ["Contact regime: " + ", ".join(f"`{r}`" for r in regimes) + ' (`regime=`, README "Data").', ""]
     lines += _completeness(sweep, label)
     lines += conditions_markdown(conditions_map(sweep.runs, cells), _inline(figures, CONDITIONS_FIGURE))
+    if TIP_HEIGHT_FIGURE in figures:
+        lines += [
+            "## Closed loop: one test trajectory per regime",
+            "",
+            "The tip's height above the plane when FFNN and PGNN (λ = 50) replace MuJoCo's forward dynamics in "
+            'the controller (`python -m pgnn.rollouts`, the "Closed-loop rollouts" tables below), against MuJoCo\'s '
+            "own trajectory, on the same test trajectory and seed; heights beyond the axes are drawn at its edge.",
+            "",
+            f"![tip height]({TIP_HEIGHT_FIGURE})",
+            "",
+        ]
     tables = [
         ("Table 1 — learning discontinuous dynamics", TABLE1_SCENARIOS, PAPER_TABLE1),
         ("Table 2 — generalising to a different contact normal", TABLE2_SCENARIOS, PAPER_TABLE2),
@@ -188,8 +199,9 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
 
 
 CONDITIONS_FIGURE = "conditions_map.png"
+TIP_HEIGHT_FIGURE = "rollout_tip_height.png"
 EFFICIENCY_FIGURE = "data_efficiency"
-INLINE_FIGURES = (CONDITIONS_FIGURE,)  # shown in their sections, not under "Figures"
+INLINE_FIGURES = (CONDITIONS_FIGURE, TIP_HEIGHT_FIGURE)  # shown in their sections, not under "Figures"
 
 
 def efficiency_figure(regime: str, n_regimes: int) -> str:

@@ -353,3 +353,77 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
             ratios.append(stats.format_number(ratio.ratio, 3) if ratio.ratio is not None else "—")
         lines += ["| FFNN / PGNN | " + " | ".join(ratios) + " | |", ""]
     return lines
+
+
+TIP_HEIGHT_SCENARIOS = ("incline", "flat")  # the trajectory shown: the 45° plane's first (contact is made and broken)
+TIP_HEIGHT_MODELS = {"ffnn": "#7f7f7f", "pgnn": "#d95f02"}
+
+
+def tip_height_examples(runs: list[Run]) -> dict[str, dict]:
+    """Regime -> one rolled-out test trajectory of FFNN and PGNN (the same trajectory, the lowest seed both have).
+
+    Each value: ``{"scenario", "seed", "index", "traces": {model: trace}, "diverged_s": {model: s or None}}``,
+    from rollouts.json's per-trajectory ``trace`` (``pgnn.sim.closed_loop.height_trace``).
+    """
+    examples = {}
+    for regime in sorted({r.regime for r in runs}):
+        for scenario in TIP_HEIGHT_SCENARIOS:
+            by_model: dict[str, dict] = {}
+            for run in runs:
+                if run.regime != regime or run.scenario != scenario or run.rollouts is None:
+                    continue
+                if run.model not in TIP_HEIGHT_MODELS or run.schedule not in ("-", PAPER_SCHEDULE):
+                    continue
+                for env in (run.rollouts.get("per_env") or {}).values():
+                    for trajectory in env.get("trajectories") or []:
+                        if "trace" in trajectory:
+                            by_model.setdefault(run.model, {})[(run.seed, trajectory["index"])] = trajectory
+            common = sorted(set.intersection(*(set(v) for v in by_model.values())), key=str) if by_model else []
+            if len(by_model) == len(TIP_HEIGHT_MODELS) and common:
+                seed, index = common[0]
+                chosen = {model: by_model[model][(seed, index)] for model in TIP_HEIGHT_MODELS}
+                examples[regime] = {
+                    "scenario": scenario,
+                    "seed": seed,
+                    "index": index,
+                    "traces": {model: t["trace"] for model, t in chosen.items()},
+                    "diverged_s": {model: t.get("time_to_divergence_s") for model, t in chosen.items()},
+                }
+                break
+    return examples
+
+
+def tip_height_figure(
+    examples: dict[str, dict], path: pathlib.Path, *, clip_mm: tuple[float, float] = (-15, 40)
+) -> None:
+    """Tip height above the plane against time, MuJoCo's and each model's closed loop, one panel per regime.
+
+    Heights outside ``clip_mm`` are drawn at the panel's edge (a diverged model leaves the plane by metres).
+    """
+    fig, axes = plt.subplots(len(examples), 1, figsize=(8.0, 2.3 * len(examples)), squeeze=False, sharex=True)
+    for ax, (regime, example) in zip(axes[:, 0], examples.items(), strict=True):
+        first = next(iter(example["traces"].values()))
+        t = np.asarray(first["t_s"], dtype=float)
+        reference = np.asarray(first["reference_height_m"], dtype=float) * 1e3
+        ax.plot(t, reference, color="black", linewidth=1.2, label="MuJoCo (truth)")
+        for model, trace in example["traces"].items():
+            height = np.array([np.nan if h is None else h for h in trace["model_height_m"]], dtype=float) * 1e3
+            ax.plot(
+                t, np.clip(height, *clip_mm), color=TIP_HEIGHT_MODELS[model], linewidth=1.0, label=model_label(model)
+            )
+            diverged = example["diverged_s"].get(model)
+            if diverged is not None:
+                ax.axvline(diverged, color=TIP_HEIGHT_MODELS[model], linestyle=":", linewidth=1.0)
+        ax.axhline(0.0, color="#999999", linewidth=0.6)
+        ax.set_ylim(*clip_mm)
+        ax.set_ylabel("tip height (mm)")
+        ax.set_title(
+            f"regime {regime}: {SCENARIO_LABELS.get(example['scenario'], example['scenario'])}, test trajectory "
+            f"{example['index']}, seed {example['seed']} (dotted: diverged, 5 cm off MuJoCo's tip)",
+            fontsize=8,
+        )
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
