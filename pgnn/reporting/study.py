@@ -393,33 +393,36 @@ def tip_height_examples(runs: list[Run]) -> dict[str, dict]:
     return examples
 
 
-def tip_height_figure(
-    examples: dict[str, dict], path: pathlib.Path, *, clip_mm: tuple[float, float] = (-15, 40)
-) -> None:
+def tip_height_figure(examples: dict[str, dict], path: pathlib.Path, *, margin_mm: float = 15.0) -> None:
     """Tip height above the plane against time, MuJoCo's and each model's closed loop, one panel per regime.
 
-    Heights outside ``clip_mm`` are drawn at the panel's edge (a diverged model leaves the plane by metres).
+    A model's curve ends where it diverged (5 cm from MuJoCo's tip; marked x): past that its height says
+    nothing about contact. The axis spans MuJoCo's heights with ``margin_mm`` on either side; a model beyond
+    it is drawn at the edge.
     """
     fig, axes = plt.subplots(len(examples), 1, figsize=(8.0, 2.3 * len(examples)), squeeze=False, sharex=True)
     for ax, (regime, example) in zip(axes[:, 0], examples.items(), strict=True):
         first = next(iter(example["traces"].values()))
         t = np.asarray(first["t_s"], dtype=float)
         reference = np.asarray(first["reference_height_m"], dtype=float) * 1e3
+        low, high = float(np.nanmin(reference)) - margin_mm, float(np.nanmax(reference)) + margin_mm
         ax.plot(t, reference, color="black", linewidth=1.2, label="MuJoCo (truth)")
         for model, trace in example["traces"].items():
             height = np.array([np.nan if h is None else h for h in trace["model_height_m"]], dtype=float) * 1e3
-            ax.plot(
-                t, np.clip(height, *clip_mm), color=TIP_HEIGHT_MODELS[model], linewidth=1.0, label=model_label(model)
-            )
             diverged = example["diverged_s"].get(model)
-            if diverged is not None:
-                ax.axvline(diverged, color=TIP_HEIGHT_MODELS[model], linestyle=":", linewidth=1.0)
+            shown = t <= diverged if diverged is not None else np.ones_like(t, dtype=bool)
+            colour = TIP_HEIGHT_MODELS[model]
+            label = model_label(model) + (f" (diverged at {diverged:.2f} s)" if diverged is not None else "")
+            ax.plot(t[shown], np.clip(height[shown], low, high), color=colour, linewidth=1.0, label=label)
+            if diverged is not None and shown.any():
+                last = int(np.flatnonzero(shown)[-1])
+                ax.plot(t[last], np.clip(height[last], low, high), marker="x", color=colour, markersize=7)
         ax.axhline(0.0, color="#999999", linewidth=0.6)
-        ax.set_ylim(*clip_mm)
+        ax.set_ylim(low, high)
         ax.set_ylabel("tip height (mm)")
         ax.set_title(
             f"regime {regime}: {SCENARIO_LABELS.get(example['scenario'], example['scenario'])}, test trajectory "
-            f"{example['index']}, seed {example['seed']} (dotted: diverged, 5 cm off MuJoCo's tip)",
+            f"{example['index']}, seed {example['seed']}",
             fontsize=8,
         )
         ax.legend(fontsize=7, loc="upper right")
