@@ -194,14 +194,22 @@ def test_folds_change_only_the_split_seed_and_the_test_trajectories():
     assert len(set(tests)) == 5 and all(not (a & b) for i, a in enumerate(tests) for b in tests[i + 1 :])
 
 
-def test_transfer_target_is_tested_on_all_its_trajectories(monkeypatch):
+def _set_up_beside_flat(monkeypatch, scenario: str):
+    """Data modules of ``scenario`` and of ``flat``, set up on fake 10-trajectory flat and 45° datasets."""
     datasets = {"flat_horizontal": _fake_dataset(), "incline_horizontal": _fake_dataset(offset=1.0)}
     monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: datasets[env_cfg.name])
     tiny = [f"scenario.envs.{env}.n_trajectories=10" for env in datasets]
-    transfer = build_datamodule(_compose("scenario=flat_to_incline", *tiny))
-    own = build_datamodule(_compose("scenario=flat", tiny[0]))
-    transfer.setup()
-    own.setup()
+    modules = (
+        build_datamodule(_compose(f"scenario={scenario}", *tiny)),
+        build_datamodule(_compose("scenario=flat", tiny[0])),
+    )
+    for module in modules:
+        module.setup()
+    return modules
+
+
+def test_transfer_target_is_tested_on_all_its_trajectories(monkeypatch):
+    transfer, own = _set_up_beside_flat(monkeypatch, "flat_to_incline")
     assert np.array_equal(transfer.splits["incline_horizontal"].test, np.arange(10))
     incline_id = transfer.env_names.index("incline_horizontal")
     assert set(transfer.parts["test"]["traj"].tolist()) == {incline_id * 1_000_000 + t for t in range(10)}
@@ -268,13 +276,7 @@ def test_train_trajectories_limit_the_trained_envs_only():
 
 
 def test_and_transfer_scenario_trains_as_its_plane_and_tests_on_both(monkeypatch):
-    datasets = {"flat_horizontal": _fake_dataset(), "incline_horizontal": _fake_dataset(offset=1.0)}
-    monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: datasets[env_cfg.name])
-    tiny = [f"scenario.envs.{env}.n_trajectories=10" for env in datasets]
-    both = build_datamodule(_compose("scenario=flat_and_transfer", *tiny))
-    own = build_datamodule(_compose("scenario=flat", tiny[0]))
-    both.setup()
-    own.setup()
+    both, own = _set_up_beside_flat(monkeypatch, "flat_and_transfer")
     for part in ("train", "val"):  # the same training data, row for row
         for key in ("x", "y"):
             torch.testing.assert_close(both.parts[part][key], own.parts[part][key], rtol=0, atol=0)

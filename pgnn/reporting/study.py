@@ -85,8 +85,6 @@ def conditions_markdown(entries: list[MapEntry], figure: str | None) -> list[str
     scenarios = [s for s in CONDITION_SCENARIOS if any(e.scenario == s for e in entries)]
     by_key = {(e.regime, e.scenario): e for e in entries}
     n_tests = sum(e.ratio.p_value is not None for e in entries)
-    header = "| regime | " + " | ".join(SCENARIO_LABELS.get(s, s) for s in scenarios) + " |"
-    rule = "|---|" + "---|" * len(scenarios)
     lines = [
         "## Conditions map: when does the penalty help?",
         "",
@@ -98,35 +96,36 @@ def conditions_markdown(entries: list[MapEntry], figure: str | None) -> list[str
         "Columns: the paper's scenarios (in distribution), its transfer across the contact normal, and the "
         "largest circle radius held out (extrapolation in radius).",
         "",
-        header,
-        rule,
     ]
-    for regime in regimes:
-        row = []
-        for scenario in scenarios:
-            entry = by_key.get((regime, scenario))
-            row.append(_map_cell(entry) if entry else "—")
-        lines.append(f"| `{regime}` | " + " | ".join(row) + " |")
+    lines += _map_table(regimes, scenarios, by_key, _map_cell)
     lines += [
         "",
         "Violation rate (fraction of in-contact test samples with uᵀJ_c q̈ < 0), FFNN → PGNN, means over seeds:",
         "",
-        header,
-        rule,
     ]
-    for regime in regimes:
-        row = []
-        for scenario in scenarios:
-            entry = by_key.get((regime, scenario))
-            ffnn, pgnn = (entry.violation.get(m) if entry else None for m in ("ffnn", "pgnn"))
-            if ffnn is None or pgnn is None or ffnn.mean is None or pgnn.mean is None:
-                row.append("—")
-            else:
-                row.append(f"{stats.format_number(ffnn.mean, 3)} → {stats.format_number(pgnn.mean, 3)}")
-        lines.append(f"| `{regime}` | " + " | ".join(row) + " |")
+    lines += _map_table(regimes, scenarios, by_key, _violation_cell)
     if figure:
         lines += ["", f"![conditions map]({figure})"]
     return [*lines, ""]
+
+
+def _map_table(regimes, scenarios, by_key: dict, cell) -> list[str]:
+    """A regime x scenario table whose cells are ``cell(entry)`` (— where the map has no entry)."""
+    lines = [
+        "| regime | " + " | ".join(SCENARIO_LABELS.get(s, s) for s in scenarios) + " |",
+        "|---|" + "---|" * len(scenarios),
+    ]
+    for regime in regimes:
+        row = [cell(by_key[(regime, s)]) if (regime, s) in by_key else "—" for s in scenarios]
+        lines.append(f"| `{regime}` | " + " | ".join(row) + " |")
+    return lines
+
+
+def _violation_cell(entry: MapEntry) -> str:
+    ffnn, pgnn = (entry.violation.get(m) for m in ("ffnn", "pgnn"))
+    if ffnn is None or pgnn is None or ffnn.mean is None or pgnn.mean is None:
+        return "—"
+    return f"{stats.format_number(ffnn.mean, 3)} → {stats.format_number(pgnn.mean, 3)}"
 
 
 def _map_cell(entry: MapEntry) -> str:
