@@ -242,3 +242,19 @@ def test_the_tip_height_example_is_one_trajectory_of_the_lowest_seed_both_models
     text = report([copy], tmp_path / "report").read_text()
     assert "![tip height](rollout_tip_height.png)" in text
     assert (tmp_path / "report" / "rollout_tip_height.png").stat().st_size > 0
+
+
+def test_a_baseline_stands_in_the_tables_of_every_protocol(tmp_path):
+    for protocol in ("paper", "budget"):
+        for model in ("ffnn", "pgnn"):
+            results = _results("smooth", "flat", model, 0, _scores(0.2 if model == "ffnn" else 0.3, 0.1))
+            results["protocol"] = protocol
+            _write(tmp_path, f"{protocol}/{model}", results)
+    constant = _results("smooth", "flat", "constant", 0, _scores(1.0, 0.0), baseline="constant")
+    _write(tmp_path, "constant", constant)
+    sweep = collect([tmp_path])
+    assert sweep.finished_jobs == 5  # the baseline is one job, shown twice
+    text = report([tmp_path], tmp_path / "report").read_text()
+    for section in ("Table 1 — learning discontinuous dynamics (regime `smooth`)", "Table 1 — learning "
+                    "discontinuous dynamics (regime `smooth, protocol budget`)"):  # fmt: skip
+        assert _row(text, section, "| Flat plane | constant (baseline) |")[2] == "1"

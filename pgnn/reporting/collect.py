@@ -211,6 +211,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
         )
     total = None if any(e is None for e in expected) else sum(expected)
     unique, repeats = _drop_repeats(runs)
+    unique += baselines_for_every_protocol(unique)
     return Sweep(
         runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats, stale_rollouts=stale
     )
@@ -264,6 +265,24 @@ def cell_views(run: Run) -> tuple[list[Run], str | None]:
             }
         views.append(Run(path=run.path, results=results, rollouts=rollouts))
     return views, None
+
+
+def baselines_for_every_protocol(runs: list[Run]) -> list[Run]:
+    """A baseline run (``model.baseline``: trains nothing) once more for every other protocol trained in its regime.
+
+    A protocol decides when training stops, so it does not touch a baseline: the same result belongs beside the
+    networks of every protocol's tables. Returns the extra views (``protocol`` set to the other protocol).
+    """
+    protocols: dict[str, set[str]] = {}
+    for run in runs:
+        if not run.results.get("baseline"):
+            protocols.setdefault(run.results.get("regime", NO_REGIME), set()).add(run.protocol)
+    views = []
+    for run in runs:
+        if run.results.get("baseline"):
+            for protocol in sorted(protocols.get(run.results.get("regime", NO_REGIME), set()) - {run.protocol}):
+                views.append(dataclasses.replace(run, results={**run.results, "protocol": protocol}))
+    return views
 
 
 def read_rollouts(run_dir: pathlib.Path, results: dict) -> tuple[dict | None, str | None]:
