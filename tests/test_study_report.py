@@ -258,3 +258,20 @@ def test_a_baseline_stands_in_the_tables_of_every_protocol(tmp_path):
     for section in ("Table 1 — learning discontinuous dynamics (regime `smooth`)", "Table 1 — learning "
                     "discontinuous dynamics (regime `smooth, protocol budget`)"):  # fmt: skip
         assert _row(text, section, "| Flat plane | constant (baseline) |")[2] == "1"
+
+
+def test_models_beyond_the_penalty_are_paired_with_ffnn_and_the_papers_pgnn(tmp_path):
+    nmse = {"ffnn": [0.2, 0.3, 0.25, 0.22, 0.28, 0.26], "pgnn": [0.21, 0.29, 0.26, 0.2, 0.3, 0.25]}
+    nmse["projected"] = [4 * v for v in nmse["ffnn"]]  # 4 times FFNN's on every seed
+    for model, values in nmse.items():
+        for seed, value in enumerate(values):
+            results = _results("smooth", "flat", model, seed, _scores(value, 0.1))
+            if model == "projected":
+                results["penalty"]["used"] = False
+            _write(tmp_path, f"{model}/seed{seed}", results)
+    text = report([tmp_path], tmp_path / "report").read_text()
+    row = _row(text, "Models beyond the penalty", "| Flat plane | projected |")
+    assert row[3] == "6" and row[6] == "0.25 [0.25, 0.25]" and row[7] == "FFNN lower"  # FFNN / projected = 1/4
+    ratio = np.exp(np.mean(np.log(np.array(nmse["pgnn"]) / nmse["projected"])))
+    assert float(row[8].split(" ")[0]) == pytest.approx(ratio, rel=2e-3) and row[9] == "PGNN lower"
+    assert "| Flat plane | PGNN |" not in text.split("## Models beyond the penalty", 1)[1]  # the paper's PGNN: Table 1

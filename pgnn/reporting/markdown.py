@@ -23,6 +23,7 @@ from pgnn.reporting.study import (
     efficiency_markdown,
     efficiency_series,
     folds_markdown,
+    model_comparisons_markdown,
 )
 from pgnn.reporting.tables import (
     ABLATION_COLUMNS,
@@ -185,6 +186,7 @@ def report_markdown(sweep: Sweep, cells: list[Cell], sources: list[pathlib.Path]
         shown |= {id(p.cell) for per_model in series.values() for points in per_model.values() for p in points}
         lines += efficiency_markdown(series, runs, suffix, _inline(figures, efficiency_figure(regime, len(regimes))))
         lines += folds_markdown(runs, suffix)
+        lines += model_comparisons_markdown(runs, cells, regime, suffix)
         shown |= {id(c) for c in in_regime if c.split_seed not in (None, 0)}  # in the Folds section
     other = sorted(
         (c for c in cells if id(c) not in shown),

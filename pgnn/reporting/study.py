@@ -19,6 +19,7 @@ import numpy as np
 from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Run
 from pgnn.reporting.tables import (
+    BASELINE_MODELS,
     PAPER_SCHEDULE,
     RATIO_METRIC,
     SCENARIO_LABELS,
@@ -429,3 +430,66 @@ def tip_height_figure(examples: dict[str, dict], path: pathlib.Path, *, margin_m
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def model_comparisons_markdown(runs: list[Run], cells: list[Cell], regime: str, suffix: str) -> list[str]:
+    """The "Models beyond the penalty" section of one regime: every other learned model against FFNN, paired by seed.
+
+    A model here is a (model, λ schedule) cell that is neither a baseline, FFNN, nor the paper's PGNN (λ = 50):
+    PGNN with the second-order constraint, the projected FFNN, PGNN with an adaptive schedule, ...
+    """
+    in_regime = [c for c in cells if c.regime == regime and c.train_trajectories is None and c.split_seed in (None, 0)]
+    others = [
+        c
+        for c in in_regime
+        if c.model not in (*BASELINE_MODELS, "ffnn") and not (c.model == "pgnn" and c.schedule == PAPER_SCHEDULE)
+    ]
+    if not others:
+        return []
+    order = list(CONDITION_SCENARIOS)
+    others.sort(key=lambda c: (order.index(c.scenario) if c.scenario in order else len(order), c.scenario, c.model))
+    lines = [
+        f"## Models beyond the penalty{suffix}",
+        "",
+        "Each model against FFNN and against the paper's PGNN (λ = 50) on the same scenario: mean test nMSE "
+        "[95 % CI], and the paired ratios of nMSE over the seeds both finished (geometric mean [95 % CI]; "
+        "> 1: the model is better), with the report's verdict (CI excludes 1 and Wilcoxon p < 0.05).",
+        "",
+        "| Environment | model | schedule | seeds | nMSE | violation rate "
+        "| FFNN / model | verdict | PGNN / model | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    mine = [r for r in runs if r.regime == regime]
+    for cell in others:
+        against = []
+        for reference in ("ffnn", "pgnn"):
+            ratio = _paired(mine, cell, reference)
+            against += [
+                stats.format_estimate(ratio.ratio, ratio.ci, 3),
+                stats.verdict(ratio, numerator=model_label(reference), denominator=model_label(cell.model)),
+            ]
+        lines.append(
+            f"| {SCENARIO_LABELS.get(cell.scenario, cell.scenario)} | {model_label(cell.model)} | `{cell.schedule}` | "
+            f"{len(cell.seeds)} | {cell.metrics['nmse'].format()} | {cell.metrics['violation_rate'].format(3)} | "
+            + " | ".join(against)
+            + " |"
+        )
+    return [*lines, ""]
+
+
+def _paired(runs: list[Run], cell: Cell, reference: str) -> stats.PairedRatio:
+    """``reference`` (FFNN, or the paper's PGNN) / ``cell``'s model of nMSE, paired by seed on the cell's scenario."""
+    ref = {
+        r.seed: r.results["test"].get(RATIO_METRIC)
+        for r in runs
+        if r.scenario == cell.scenario
+        and r.model == reference
+        and (reference != "pgnn" or r.schedule == PAPER_SCHEDULE)
+    }
+    model = {
+        r.seed: r.results["test"].get(RATIO_METRIC)
+        for r in runs
+        if r.scenario == cell.scenario and r.model == cell.model and r.schedule == cell.schedule
+    }
+    seeds = [s for s in sorted(set(ref) & set(model), key=str) if (ref[s] or 0) > 0 and (model[s] or 0) > 0]
+    return stats.paired_ratio([ref[s] for s in seeds], [model[s] for s in seeds])
