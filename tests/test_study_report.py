@@ -103,6 +103,10 @@ def study(tmp_path_factory) -> pathlib.Path:
         )
         results["split_seed"] = 1
         _write(root, f"fold1/{model}/seed{seed}", results)
+    constant = _results("smooth", "flat", "constant", 0, _scores(1.05, 1.0), train_trajectories=2, baseline="constant")
+    constant["penalty"]["used"] = False
+    constant["dataset_hashes"] = {"flat_horizontal": "smooth-flat"}
+    _write(root, "efficiency/n2/constant", constant)  # the reference, one seed, at N = 2 only
     for (n, model), values in EFFICIENCY.items():
         for seed, value in enumerate(values):
             counts = {"train": n - max(round(0.2 * n), 1), "val": max(round(0.2 * n), 1), "test": 6}
@@ -129,7 +133,7 @@ def test_a_run_with_cells_is_scored_as_each_cell_on_that_env_alone(study):
     one = next(r for r in views if r.regime == "friction" and r.model == "pgnn" and r.seed == 3)
     same_run = [r for r in views if r.path == one.path]
     assert sorted(r.scenario for r in same_run) == ["flat", "flat_to_incline"]
-    assert sweep.finished_jobs == 2 * 2 * 6 + 4 + 4 * 6  # one job per run, not per cell
+    assert sweep.finished_jobs == 2 * 2 * 6 + 4 + 1 + 4 * 6  # one job per run, not per cell
     for view in same_run:
         env = CELLS[view.scenario]
         assert view.results["test"]["nmse"] == NMSE[("friction", env, "pgnn")][3]  # the env's own, not 99
@@ -176,13 +180,17 @@ def test_the_conditions_map_is_the_paired_ratio_per_regime_and_scenario(study, t
 def test_the_data_efficiency_table_has_every_size_and_the_full_data_point(study, tmp_path):
     text = report([study], tmp_path / "report").read_text()
     assert (tmp_path / "report" / "data_efficiency_smooth.png").stat().st_size > 0
+    header = _row(text, "Data efficiency (regime `smooth`)", "| N |")
+    assert header[2:5] == ["constant (baseline) nMSE", "FFNN nMSE", "PGNN nMSE"]
+    assert _row(text, "Data efficiency (regime `smooth`)", "| 2 |")[2] == "1.05"
+    assert _row(text, "Data efficiency (regime `smooth`)", "| 5 |")[2] == "—"
     for n in (2, 5):
         cells = _row(text, "Data efficiency (regime `smooth`)", f"| {n} |")
         assert cells[1] == "6"
-        for column, model in ((2, "ffnn"), (3, "pgnn")):
+        for column, model in ((3, "ffnn"), (4, "pgnn")):
             assert float(cells[column].split(" ")[0]) == pytest.approx(np.mean(EFFICIENCY[(n, model)]), rel=5e-4)
     full = _row(text, "Data efficiency (regime `smooth`)", "| 54 |")  # 43 + 11: the conditions run
-    assert float(full[2].split(" ")[0]) == pytest.approx(np.mean(NMSE[("smooth", "flat_horizontal", "ffnn")]), rel=5e-4)
+    assert float(full[3].split(" ")[0]) == pytest.approx(np.mean(NMSE[("smooth", "flat_horizontal", "ffnn")]), rel=5e-4)
     assert "flat (2 trajectories)" not in text.split("## Data efficiency", 1)[0]  # not among Tables 1/2's rows
 
 

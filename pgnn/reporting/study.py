@@ -32,9 +32,10 @@ from pgnn.reporting.tables import (
 
 # The map's columns: in distribution (Table 1), across the contact normal (Table 2), in radius.
 CONDITION_SCENARIOS = ("flat", "incline", "all", "flat_to_incline", "incline_to_flat", "flat_radius", "incline_radius")
-# The learned models of the data-efficiency curves, in legend order.
-EFFICIENCY_MODELS = ("ffnn", "pgnn", "projected")
-EFFICIENCY_COLOURS = {"ffnn": "#7f7f7f", "pgnn": "#d95f02", "projected": "#1b9e77"}
+# The models of the data-efficiency curves, in legend order: the constant predictor (the training mean) as the
+# reference a learned model must beat, then the learned ones.
+EFFICIENCY_MODELS = ("constant", "ffnn", "pgnn", "projected")
+EFFICIENCY_COLOURS = {"constant": "#bbbbbb", "ffnn": "#7f7f7f", "pgnn": "#d95f02", "projected": "#1b9e77"}
 
 
 @dataclasses.dataclass(frozen=True)
