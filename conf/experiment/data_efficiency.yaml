@@ -4,6 +4,7 @@
 # point is experiment=conditions' run on the same plane (flat/incline_and_transfer: the same split).
 # 2 scenarios x 4 sizes x 3 models x 10 seeds = 240 runs.
 #   python -m pgnn.train -m experiment=data_efficiency hydra/launcher=ensemble [regime=friction]
+#   python -m pgnn.train -m experiment=data_efficiency model=constant seed=0     (the reference: 8 runs)
 defaults:
   - override /lambda_schedule: constant
   - override /hydra: experiment
