@@ -157,6 +157,10 @@ def test_the_conditions_map_is_the_paired_ratio_per_regime_and_scenario(study, t
     assert (out / "conditions_map.png").stat().st_size > 0
     section = text.split("## Conditions map", 1)[1].split("\n## ", 1)[0]
     assert "Holm's adjustment for the map's 4 comparisons" in section
+    # only friction's flat cell is resolved (ratio 2 on every seed); 4 comparisons x 0.05 = 0.2 by chance
+    assert "1 of the 4 comparisons are resolved, where about 0.2 would be by chance alone." in section
+    # 6 seeds: the smallest exact p is 2/2^6 = 0.03125, and Holm's 4 x 0.03125 = 0.125 >= 0.05
+    assert "With 6 seeds the exact test's smallest p is 0.0312" in section and "‡ is out of reach" in section
     header = _row(text, "Conditions map", "| regime |")
     assert header[1:] == ["Flat plane", "Flat → 45°"]
     friction = _row(text, "Conditions map", "| `friction` |")

@@ -100,6 +100,19 @@ def conditions_markdown(entries: list[MapEntry], figure: str | None) -> list[str
         "",
     ]
     lines += _map_table(regimes, scenarios, by_key, _map_cell)
+    resolved = sum(e.resolved for e in entries)
+    most_seeds = max(e.ratio.n for e in entries)
+    lines += [
+        "",
+        f"{resolved} of the {n_tests} comparisons are resolved, where about {stats.ALPHA * n_tests:.1f} would be "
+        "by chance alone.",
+    ]
+    if n_tests and stats.smallest_p_value(most_seeds) * n_tests >= stats.ALPHA:
+        lines[-1] += (
+            f" With {most_seeds} seeds the exact test's smallest p is {stats.smallest_p_value(most_seeds):.3g}, so "
+            f"after Holm's adjustment for {n_tests} comparisons no cell can reach p < {stats.ALPHA:g}: ‡ is out of "
+            "reach at this size (more seeds, or fewer comparisons, would be needed)."
+        )
     lines += [
         "",
         "Violation rate (fraction of in-contact test samples with uᵀJ_c q̈ < 0), FFNN → PGNN, means over seeds:",
