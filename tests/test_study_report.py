@@ -287,3 +287,13 @@ def test_models_beyond_the_penalty_are_paired_with_ffnn_and_the_papers_pgnn(tmp_
     ratio = np.exp(np.mean(np.log(np.array(nmse["pgnn"]) / nmse["projected"])))
     assert float(row[8].split(" ")[0]) == pytest.approx(ratio, rel=2e-3) and row[9] == "PGNN lower"
     assert "| Flat plane | PGNN |" not in text.split("## Models beyond the penalty", 1)[1]  # the paper's PGNN: Table 1
+
+
+def test_a_sweep_directory_launched_into_twice_expects_every_job_started_there(tmp_path):
+    for seed in range(3):  # the first launch: seeds 0-2; the second rewrote multirun.yaml with seed 3 alone
+        _write(tmp_path, f"seed{seed}", _results("smooth", "flat", "ffnn", seed, _scores(0.2, 0.1)))
+    (tmp_path / "seed3" / ".hydra").mkdir(parents=True)  # started, no result yet
+    (tmp_path / "seed3" / ".hydra" / "config.yaml").write_text(json.dumps({"scenario": {"name": "flat"}}))
+    (tmp_path / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": ["seed=3"]}}}))
+    sweep = collect([tmp_path])
+    assert (sweep.finished_jobs, sweep.expected_jobs, len(sweep.unfinished)) == (3, 4, 1)

@@ -201,7 +201,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
             for cfg in sorted(root.rglob(".hydra/config.yaml"))
             if cfg.parent.parent not in finished
         ]
-        expected += [_expected_jobs(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
+        expected += [_expected_in(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
     if skipped and not runs:
         raise ConfigError("no usable results.json: " + "; ".join(map(str, skipped)))
     if not runs and not unfinished:
@@ -348,6 +348,17 @@ def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
         agreement = "same test MSE" if a == b else f"test MSE {b:.6g} here, {a:.6g} there"
         repeats.append(Repeat(run.path, kept.path, agreement))
     return list(first.values()), repeats
+
+
+def _expected_in(multirun_yaml: pathlib.Path) -> int | None:
+    """Jobs expected in a sweep directory: its multirun.yaml's count, or every job started there if more.
+
+    A fixed sweep directory (``outputs/study/...``) is launched into by several commands, and each launch
+    rewrites multirun.yaml with its own sweep: the jobs the earlier launches started are expected too.
+    """
+    planned = _expected_jobs(multirun_yaml)
+    started = sum(1 for _ in multirun_yaml.parent.rglob(".hydra/config.yaml"))
+    return None if planned is None else max(planned, started)
 
 
 def _expected_jobs(multirun_yaml: pathlib.Path) -> int | None:
