@@ -227,7 +227,9 @@ def efficiency_series(cells: list[Cell], runs: list[Run], regime: str) -> dict[s
                 points.append(EfficiencyPoint(full_size, full))
             if points:
                 per_model[model] = sorted(points, key=lambda p: p.trajectories)
-        series[base] = per_model
+        # a curve needs a learned model trained on fewer trajectories (a baseline stands in every protocol)
+        if any(c.base_scenario == base and c.model not in BASELINE_MODELS for c in reduced):
+            series[base] = per_model
     return series
 
 
