@@ -297,3 +297,12 @@ def test_a_sweep_directory_launched_into_twice_expects_every_job_started_there(t
     (tmp_path / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": ["seed=3"]}}}))
     sweep = collect([tmp_path])
     assert (sweep.finished_jobs, sweep.expected_jobs, len(sweep.unfinished)) == (3, 4, 1)
+
+
+def test_a_run_recorded_before_the_holdout_setting_repeats_the_same_run_recorded_after(tmp_path):
+    new = _results("smooth", "flat", "pgnn", 0, _scores(0.2, 0.1), holdout="random")
+    old = {k: v for k, v in _results("smooth", "flat", "pgnn", 0, _scores(0.3, 0.1)).items() if k != "holdout"}
+    _write(tmp_path, "a_new", new)
+    _write(tmp_path, "b_old", old)  # an earlier session's results.json: no "holdout" key
+    sweep = collect([tmp_path])
+    assert [r.path.name for r in sweep.runs] == ["a_new"] and len(sweep.repeats) == 1

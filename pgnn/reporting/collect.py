@@ -327,6 +327,8 @@ _SETTING_KEYS = (
     "holdout",
     "train_trajectories",
 )
+# What a results.json written before a setting was recorded had: the same run as one that records the default.
+_SETTING_DEFAULTS = {"holdout": "random", "protocol": PAPER_PROTOCOL, "regime": NO_REGIME}
 
 
 def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
@@ -338,7 +340,7 @@ def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
     first: dict[str, Run] = {}
     repeats = []
     for run in sorted(runs, key=lambda r: str(r.path)):
-        setting = {k: run.results.get(k) for k in _SETTING_KEYS}
+        setting = {k: run.results.get(k, _SETTING_DEFAULTS.get(k)) for k in _SETTING_KEYS}
         key = json.dumps({**setting, "schedule": run.schedule}, sort_keys=True, default=str)  # λ 50 == 50.0
         if key not in first:
             first[key] = run
