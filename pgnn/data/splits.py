@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 
 from pgnn.errors import ConfigError
+from pgnn.sim.circles import trajectory_radius
 
 # Distinct streams of the data seed: the test draw never depends on the validation fraction.
 _TEST_STREAM = 0
@@ -140,8 +141,7 @@ def transfer_split(n_trajectories: int, *, name: str = "env") -> Split:
 def largest_radius_trajectories(n_trajectories: int, radii, *, name: str = "env") -> np.ndarray:
     """Indices of the trajectories that trace the environment's largest circle radius.
 
-    Radii cycle through ``env.circle.radii`` by trajectory index (``pgnn.sim.circles.sample_circles``),
-    so trajectory ``i`` has radius ``radii[i % len(radii)]``.
+    A trajectory's radius is the generator's (``pgnn.sim.circles.trajectory_radius``).
 
     Raises:
         ConfigError: fewer than two distinct radii (nothing would be left to train on).
@@ -153,4 +153,4 @@ def largest_radius_trajectories(n_trajectories: int, radii, *, name: str = "env"
             f"env.circle.radii (got {radii}): the others are trained on"
         )
     largest = max(radii)
-    return np.array([i for i in range(int(n_trajectories)) if radii[i % len(radii)] == largest], dtype=np.int64)
+    return np.array([i for i in range(int(n_trajectories)) if trajectory_radius(radii, i) == largest], dtype=np.int64)

@@ -195,14 +195,23 @@ def paired_ratio(
     paper's (constant λ = 50) when present, else the most common one for the scenario.
     See :func:`pgnn.reporting.statistics.paired_ratio` for why the mean is geometric.
     """
-    ffnn = {r.seed: r.results["test"].get(metric) for r in runs if r.scenario == scenario and r.model == "ffnn"}
+    ffnn = [r for r in runs if r.scenario == scenario and r.model == "ffnn"]
     pgnn_runs = [r for r in runs if r.scenario == scenario and r.model == "pgnn"]
     if pgnn_schedule is None and pgnn_runs:
         schedules = [r.schedule for r in pgnn_runs]
         pgnn_schedule = PAPER_SCHEDULE if PAPER_SCHEDULE in schedules else max(set(schedules), key=schedules.count)
-    pgnn = {r.seed: r.results["test"].get(metric) for r in pgnn_runs if r.schedule == pgnn_schedule}
-    seeds = [s for s in sorted(set(ffnn) & set(pgnn), key=str) if _positive(ffnn[s]) and _positive(pgnn[s])]
-    return stats.paired_ratio([ffnn[s] for s in seeds], [pgnn[s] for s in seeds])
+    return paired_by_seed(ffnn, [r for r in pgnn_runs if r.schedule == pgnn_schedule], metric=metric)
+
+
+def paired_by_seed(numerator: list[Run], denominator: list[Run], *, metric: str) -> stats.PairedRatio:
+    """``numerator`` / ``denominator`` runs' test ``metric``, paired by seed (give each one cell's runs).
+
+    A seed where either value is missing or not > 0 has no ratio and is left out.
+    """
+    top = {r.seed: r.results["test"].get(metric) for r in numerator}
+    bottom = {r.seed: r.results["test"].get(metric) for r in denominator}
+    seeds = [s for s in sorted(set(top) & set(bottom), key=str) if _positive(top[s]) and _positive(bottom[s])]
+    return stats.paired_ratio([top[s] for s in seeds], [bottom[s] for s in seeds])
 
 
 def _positive(value: float | None) -> bool:

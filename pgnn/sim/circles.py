@@ -53,6 +53,11 @@ class Circle:
         return self.centre + self.radius * offsets
 
 
+def trajectory_radius(radii, index: int) -> float:
+    """The circle radius of trajectory ``index``: the radii cycle through ``env.circle.radii`` by index."""
+    return float(radii[index % len(radii)])
+
+
 def sample_circles(circle_cfg, *, plane: Plane, n_trajectories: int, seed: int) -> list[Circle]:
     """The environment's circles: radii cycle through the set, centres get seeded uniform offsets.
 
@@ -67,7 +72,7 @@ def sample_circles(circle_cfg, *, plane: Plane, n_trajectories: int, seed: int) 
     return [
         Circle(
             index=i,
-            radius=float(radii[i % len(radii)]),
+            radius=trajectory_radius(radii, i),
             centre=base + offsets[i],
             orientation=circle_cfg.orientation,
             start=float(np.deg2rad(circle_cfg.start_deg)),
