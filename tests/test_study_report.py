@@ -283,9 +283,10 @@ def test_models_beyond_the_penalty_are_paired_with_ffnn_and_the_papers_pgnn(tmp_
             _write(tmp_path, f"{model}/seed{seed}", results)
     text = report([tmp_path], tmp_path / "report").read_text()
     row = _row(text, "Models beyond the penalty", "| Flat plane | projected |")
-    assert row[3] == "6" and row[6] == "0.25 [0.25, 0.25]" and row[7] == "FFNN lower"  # FFNN / projected = 1/4
+    assert row[3] == "6" and row[7] == "0.25 [0.25, 0.25]" and row[8] == "FFNN lower"  # FFNN / projected = 1/4
+    assert row[5] == "—"  # no constant predictor was run here
     ratio = np.exp(np.mean(np.log(np.array(nmse["pgnn"]) / nmse["projected"])))
-    assert float(row[8].split(" ")[0]) == pytest.approx(ratio, rel=2e-3) and row[9] == "PGNN lower"
+    assert float(row[9].split(" ")[0]) == pytest.approx(ratio, rel=2e-3) and row[10] == "PGNN lower"
     assert "| Flat plane | PGNN |" not in text.split("## Models beyond the penalty", 1)[1]  # the paper's PGNN: Table 1
 
 

@@ -27,6 +27,7 @@ from pgnn.reporting.tables import (
     Stat,
     main_cell,
     model_label,
+    paired_by_seed,
     paired_ratio,
 )
 
@@ -345,8 +346,7 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
             "| model | " + " | ".join(f"fold {f}" for f in folds) + " | spread |",
             "|---|" + "---|" * len(folds) + "---|",
         ]
-        means: dict[str, list[float | None]] = {}
-        for model in ("ffnn", "pgnn"):
+        for model in ("constant", "ffnn", "pgnn"):  # the constant predictor (one seed) as the reference
             row = []
             for fold in folds:
                 values = [
@@ -356,7 +356,6 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
                 ]
                 values = [v for v in values if v is not None]
                 row.append(float(np.mean(values)) if values else None)
-            means[model] = row
             present = [v for v in row if v is not None]
             spread = stats.format_number(max(present) / min(present), 3) if present and min(present) > 0 else "—"
             cells = [stats.format_number(v, 4) if v is not None else "—" for v in row]
@@ -471,9 +470,9 @@ def model_comparisons_markdown(runs: list[Run], cells: list[Cell], regime: str, 
         "[95 % CI], and the paired ratios of nMSE over the seeds both finished (geometric mean [95 % CI]; "
         "> 1: the model is better), with the report's verdict (CI excludes 1 and Wilcoxon p < 0.05).",
         "",
-        "| Environment | model | schedule | seeds | nMSE | violation rate "
+        "| Environment | model | schedule | seeds | nMSE | constant (baseline) nMSE | violation rate "
         "| FFNN / model | verdict | PGNN / model | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     mine = [r for r in runs if r.regime == regime]
     for cell in others:
@@ -486,26 +485,21 @@ def model_comparisons_markdown(runs: list[Run], cells: list[Cell], regime: str, 
             ]
         lines.append(
             f"| {SCENARIO_LABELS.get(cell.scenario, cell.scenario)} | {model_label(cell.model)} | `{cell.schedule}` | "
-            f"{len(cell.seeds)} | {cell.metrics['nmse'].format()} | {cell.metrics['violation_rate'].format(3)} | "
-            + " | ".join(against)
-            + " |"
+            f"{len(cell.seeds)} | {cell.metrics['nmse'].format()} | {_constant_nmse(in_regime, cell.scenario)} | "
+            f"{cell.metrics['violation_rate'].format(3)} | " + " | ".join(against) + " |"
         )
     return [*lines, ""]
 
 
+def _constant_nmse(cells: list[Cell], scenario: str) -> str:
+    """The constant predictor's nMSE in ``scenario`` (the reference every learned model must beat), or —."""
+    constant = main_cell(cells, scenario, "constant")
+    return constant.metrics["nmse"].format() if constant is not None else "—"
+
+
 def _paired(runs: list[Run], cell: Cell, reference: str) -> stats.PairedRatio:
     """``reference`` (FFNN, or the paper's PGNN) / ``cell``'s model of nMSE, paired by seed on the cell's scenario."""
-    ref = {
-        r.seed: r.results["test"].get(RATIO_METRIC)
-        for r in runs
-        if r.scenario == cell.scenario
-        and r.model == reference
-        and (reference != "pgnn" or r.schedule == PAPER_SCHEDULE)
-    }
-    model = {
-        r.seed: r.results["test"].get(RATIO_METRIC)
-        for r in runs
-        if r.scenario == cell.scenario and r.model == cell.model and r.schedule == cell.schedule
-    }
-    seeds = [s for s in sorted(set(ref) & set(model), key=str) if (ref[s] or 0) > 0 and (model[s] or 0) > 0]
-    return stats.paired_ratio([ref[s] for s in seeds], [model[s] for s in seeds])
+    here = [r for r in runs if r.scenario == cell.scenario]
+    ref = [r for r in here if r.model == reference and (reference != "pgnn" or r.schedule == PAPER_SCHEDULE)]
+    model = [r for r in here if r.model == cell.model and r.schedule == cell.schedule]
+    return paired_by_seed(ref, model, metric=RATIO_METRIC)
