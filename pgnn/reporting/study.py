@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 from pgnn.reporting import statistics as stats
@@ -306,6 +307,10 @@ def efficiency_plot(series: dict[str, dict[str, list[EfficiencyPoint]]], title: 
                 ax.plot(x, mean, marker="o", color=colour, label=model_label(model))
                 ax.fill_between(x, low, high, color=colour, alpha=0.2, linewidth=0)
             ax.set_xscale("log")
+            sizes = sorted({p.trajectories for points in series[base].values() for p in points})
+            ax.xaxis.set_major_locator(matplotlib.ticker.FixedLocator(sizes))  # the sizes trained, not 10^k
+            ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+            ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
             if metric == "nmse":
                 ax.set_yscale("log")
             ax.set_xlabel("training + validation trajectories")
