@@ -196,6 +196,11 @@ def test_the_data_efficiency_table_has_every_size_and_the_full_data_point(study,
     full = _row(text, "Data efficiency (regime `smooth`)", "| 54 |")  # 43 + 11: the conditions run
     assert float(full[3].split(" ")[0]) == pytest.approx(np.mean(NMSE[("smooth", "flat_horizontal", "ffnn")]), rel=5e-4)
     assert "flat (2 trajectories)" not in text.split("## Data efficiency", 1)[0]  # not among Tables 1/2's rows
+    # N = 2: PGNN lower on all 6 seeds (exact Wilcoxon p = 2/2^6 = 0.031); N = 5: signs mixed, not resolved
+    assert (
+        "Of the 2 FFNN / PGNN comparisons below the full data, PGNN is lower in 1 and FFNN in 0, where about 0.1 "
+        "would be resolved by chance alone." in text
+    )
 
 
 def test_holm_adjustment_worked_by_hand():

@@ -259,6 +259,7 @@ def efficiency_markdown(
         "ratio column: FFNN / PGNN of nMSE paired by seed, as in Tables 1 and 2.",
         "",
     ]
+    verdicts = []  # FFNN / PGNN below the full data (the full-data rows are the conditions map's cells)
     for base, per_model in series.items():
         models = [m for m in EFFICIENCY_MODELS if m in per_model]
         sizes = sorted({p.trajectories for points in per_model.values() for p in points})
@@ -276,12 +277,21 @@ def efficiency_markdown(
             violation = [at[m].metrics["violation_rate"].format(3) if at[m] else "—" for m in models]
             scenario = next((c.scenario for c in at.values() if c is not None), base)
             ratio = paired_ratio([r for r in runs if r.scenario == scenario], scenario, metric=RATIO_METRIC)
+            if ratio.p_value is not None and any(c.train_trajectories is not None for c in at.values() if c):
+                verdicts.append(stats.verdict(ratio))
             lines.append(
                 f"| {size} | {seeds} | "
                 + " | ".join(nmse + violation)
                 + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {stats.verdict(ratio)} |"
             )
         lines.append("")
+    if verdicts:
+        lines += [
+            f"Of the {len(verdicts)} FFNN / PGNN comparisons below the full data, PGNN is lower in "
+            f"{verdicts.count('PGNN lower')} and FFNN in {verdicts.count('FFNN lower')}, where about "
+            f"{stats.ALPHA * len(verdicts):.1f} would be resolved by chance alone.",
+            "",
+        ]
     if figure:
         lines += [f"![data efficiency]({figure})", ""]
     return lines
