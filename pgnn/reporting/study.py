@@ -177,6 +177,7 @@ def conditions_heatmap(entries: list[MapEntry], path: pathlib.Path) -> None:
                 low, high = (stats.format_number(v, 2) for v in (entry.ratio.ci.low, entry.ratio.ci.high))
                 text += f"\n[{low}, {high}]"
             weight = "bold" if entry.resolved else "normal"
+            dark = abs(grid[i, j]) > 0.6 * limit  # the colour map's ends are dark: white text there
             ax.text(
                 j,
                 i,
@@ -185,6 +186,7 @@ def conditions_heatmap(entries: list[MapEntry], path: pathlib.Path) -> None:
                 va="center",
                 fontsize=7,
                 fontweight=weight,
+                color="white" if dark else "black",
             )
             if entry.resolved:
                 ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, linewidth=2, edgecolor="black"))
