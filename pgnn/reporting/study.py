@@ -432,7 +432,8 @@ def tip_height_figure(examples: dict[str, dict], path: pathlib.Path, *, margin_m
     nothing about contact. The axis spans MuJoCo's heights with ``margin_mm`` on either side; a model beyond
     it is drawn at the edge.
     """
-    fig, axes = plt.subplots(len(examples), 1, figsize=(8.0, 2.3 * len(examples)), squeeze=False, sharex=True)
+    # each panel its own time axis: fast's circles last 1 s, the other regimes' 10 s
+    fig, axes = plt.subplots(len(examples), 1, figsize=(8.0, 2.3 * len(examples)), squeeze=False)
     for ax, (regime, example) in zip(axes[:, 0], examples.items(), strict=True):
         first = next(iter(example["traces"].values()))
         t = np.asarray(first["t_s"], dtype=float)
@@ -458,7 +459,7 @@ def tip_height_figure(examples: dict[str, dict], path: pathlib.Path, *, margin_m
             fontsize=8,
         )
         ax.legend(fontsize=7, loc="upper right")
-    axes[-1, 0].set_xlabel("time (s)")
+        ax.set_xlabel("time (s)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
