@@ -23,7 +23,7 @@ from conftest import REPO
 from test_statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
-from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
+from pgnn.reporting.collect import RESULTS_FILE, RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 from pgnn.reporting.tables import Stat, model_sort_key
 
 SEEDS = range(6)
@@ -599,6 +599,9 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
         for seed in range(len(TRACKING_MM[model])):
             _write_rollouts(copy / "flat" / model / "constant_50" / f"seed{seed}", _rollout_mean(model, seed))
     stale = copy / "incline" / "ffnn" / "constant_50" / "seed0"  # rollouts of an earlier result in the directory
+    subset = _write_job(copy, "flat_subset", "ffnn", 0, {"nmse": 0.5, "mse": 0.4})  # data efficiency, no rollouts
+    results = json.loads((subset / RESULTS_FILE).read_text())
+    (subset / RESULTS_FILE).write_text(json.dumps({**results, "train_trajectories": 2}))
     _write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
     out = tmp_path / "report"
     text = report([copy], out).read_text()
@@ -634,7 +637,8 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
             _assert_estimate(cells[index], np.mean(values), _exact_bootstrap_ci(values))
         assert cells[6] == "0.42 [0.42, 0.42]"  # the simulator's own penetration beside the model's
     missing = next(line for line in section.splitlines() if "have no rollouts.json" in line)
-    assert missing.startswith("13 of 25 runs have no rollouts.json (1 of them an out-of-date one")
+    assert missing.startswith("14 of 26 runs have no rollouts.json (1 of them an out-of-date one")
+    assert "; 1 of them trained on fewer trajectories or on a fold other than 0)" in missing
     assert "`python -m pgnn.rollouts copy`" in missing
     rows = {(r["model"], r["seed"], r["scenario"]): r for r in csv.DictReader((out / "results.csv").open())}
     assert float(rows[("ffnn", "3", "flat")]["rollout_tracking_rms_mm"]) == TRACKING_MM["ffnn"][3]

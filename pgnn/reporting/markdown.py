@@ -326,11 +326,16 @@ def _rollouts(
     missing = [r for r in runs if r.rollouts is None]
     if missing:
         stale = {s.path.parent for s in sweep.stale_rollouts} & {r.path for r in missing}
-        because = (
-            f" ({len(stale)} of them an out-of-date one, written for an earlier result in the same directory)"
-            if stale
-            else ""
-        )
+        # data-efficiency and other-fold runs are rarely rolled out (the README's study does not): say how many
+        subsets = sum(r.train_trajectories is not None or r.results.get("split_seed") not in (None, 0) for r in missing)
+        parts = []
+        if stale:
+            parts.append(
+                f"{len(stale)} of them an out-of-date one, written for an earlier result in the same directory"
+            )
+        if subsets:
+            parts.append(f"{subsets} of them trained on fewer trajectories or on a fold other than 0")
+        because = f" ({'; '.join(parts)})" if parts else ""
         lines += [
             "",
             f"{len(missing)} of {len(runs)} runs have no rollouts.json{because} and are not in this table; "
