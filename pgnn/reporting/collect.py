@@ -39,8 +39,8 @@ class Run:
         qualifiers = []
         if self.train_trajectories is not None:
             qualifiers.append(f"{self.train_trajectories} trajectories")
-        if self.results.get("split_seed") not in (None, 0):
-            qualifiers.append(f"fold {self.results['split_seed']}")
+        if self.fold != 0:
+            qualifiers.append(f"fold {self.fold}")
         base = self.results["scenario"]
         return f"{base} ({', '.join(qualifiers)})" if qualifiers else base
 
@@ -54,6 +54,11 @@ class Run:
         """``data.train_trajectories`` (per trained-on env); None: all non-test trajectories."""
         value = self.results.get("train_trajectories")
         return None if value is None else int(value)
+
+    @property
+    def fold(self) -> int:
+        """``data.split_seed``, the trajectory split: 0 is the default one (also before the split was recorded)."""
+        return int(self.results.get("split_seed") or 0)
 
     @property
     def protocol(self) -> str:

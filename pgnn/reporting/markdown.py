@@ -327,7 +327,7 @@ def _rollouts(
     if missing:
         stale = {s.path.parent for s in sweep.stale_rollouts} & {r.path for r in missing}
         # data-efficiency and other-fold runs are rarely rolled out (the README's study does not): say how many
-        subsets = sum(r.train_trajectories is not None or r.results.get("split_seed") not in (None, 0) for r in missing)
+        subsets = sum(r.train_trajectories is not None or r.fold != 0 for r in missing)
         parts = []
         if stale:
             parts.append(

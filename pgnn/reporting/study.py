@@ -279,12 +279,13 @@ def efficiency_markdown(
             violation = [at[m].metrics["violation_rate"].format(3) if at[m] else "—" for m in models]
             scenario = next((c.scenario for c in at.values() if c is not None), base)
             ratio = paired_ratio([r for r in runs if r.scenario == scenario], scenario, metric=RATIO_METRIC)
+            verdict = stats.verdict(ratio)
             if ratio.p_value is not None and any(c.train_trajectories is not None for c in at.values() if c):
-                verdicts.append(stats.verdict(ratio))
+                verdicts.append(verdict)
             lines.append(
                 f"| {size} | {seeds} | "
                 + " | ".join(nmse + violation)
-                + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {stats.verdict(ratio)} |"
+                + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {verdict} |"
             )
         lines.append("")
     if verdicts:
@@ -342,7 +343,7 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
     the split alone. A scenario appears when some of its runs use another fold than 0 (``experiment=folds``).
     """
     full = [r for r in runs if r.train_trajectories is None and r.schedule in ("-", PAPER_SCHEDULE)]
-    bases = sorted({r.base_scenario for r in full if r.results.get("split_seed") not in (None, 0)})
+    bases = sorted({r.base_scenario for r in full if r.fold != 0})
     if not bases:
         return []
     lines = [
@@ -355,8 +356,8 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
     ]
     for base in bases:
         mine = [r for r in full if r.base_scenario == base]
-        folds = sorted({int(r.results.get("split_seed") or 0) for r in mine})
-        seeds = set.intersection(*({r.seed for r in mine if int(r.results.get("split_seed") or 0) == f} for f in folds))
+        folds = sorted({r.fold for r in mine})
+        seeds = set.intersection(*({r.seed for r in mine if r.fold == f} for f in folds))
         lines += [
             f"{SCENARIO_LABELS.get(base, base)} (seeds {', '.join(str(s) for s in sorted(seeds, key=str))}):",
             "",
@@ -369,7 +370,7 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
                 values = [
                     r.results["test"].get("nmse")
                     for r in mine
-                    if r.model == model and r.seed in seeds and int(r.results.get("split_seed") or 0) == fold
+                    if r.model == model and r.seed in seeds and r.fold == fold
                 ]
                 values = [v for v in values if v is not None]
                 row.append(float(np.mean(values)) if values else None)
@@ -379,7 +380,7 @@ def folds_markdown(runs: list[Run], suffix: str) -> list[str]:
             lines.append(f"| {model_label(model)} | " + " | ".join(cells) + f" | {spread} |")
         ratios = []
         for fold in folds:
-            in_fold = [r for r in mine if r.seed in seeds and int(r.results.get("split_seed") or 0) == fold]
+            in_fold = [r for r in mine if r.seed in seeds and r.fold == fold]
             scenario = in_fold[0].scenario if in_fold else base  # "flat (fold 1)": the fold's own cells
             ratio = paired_ratio(in_fold, scenario, metric=RATIO_METRIC)
             ratios.append(stats.format_number(ratio.ratio, 3) if ratio.ratio is not None else "—")
