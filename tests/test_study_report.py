@@ -35,6 +35,7 @@ NMSE = {
 }
 CELLS = {"flat": "flat_horizontal", "flat_to_incline": "incline_horizontal"}
 CELLS_CONFIG = {scenario: [env] for scenario, env in CELLS.items()}  # as conf/scenario/flat_and_transfer.yaml
+TRUE_VIOLATION = {"flat_horizontal": 0.05, "incline_horizontal": 0.7}  # the labels' violation rate per test env
 # data efficiency on the smooth flat plane: (N, model) -> nMSE per seed
 EFFICIENCY = {
     (2, "ffnn"): [0.9, 1.1, 1.0, 0.95, 1.05, 1.0],
@@ -46,8 +47,11 @@ EFFICIENCY = {
 FOLD1_NMSE = {("ffnn", 0): 0.5, ("ffnn", 1): 0.3, ("pgnn", 0): 0.25, ("pgnn", 1): 0.3}
 
 
-def _scores(nmse: float, violation: float) -> dict:
-    return {"nmse": nmse, "mse": 2 * nmse, "mse_phys": 3 * nmse, "violation_rate": violation}
+def _scores(nmse: float, violation: float, violation_true: float | None = None) -> dict:
+    scores = {"nmse": nmse, "mse": 2 * nmse, "mse_phys": 3 * nmse, "violation_rate": violation}
+    if violation_true is not None:  # the test labels' own rate: a property of the env, the same for every model
+        scores["violation_rate_true"] = violation_true
+    return scores
 
 
 def _write(root: pathlib.Path, name: str, results: dict) -> pathlib.Path:
@@ -86,8 +90,9 @@ def study(tmp_path_factory) -> pathlib.Path:
     for regime in ("friction", "smooth"):
         for model in ("ffnn", "pgnn"):
             for seed in SEEDS:
+                violation = 0.3 if model == "ffnn" else 0.01
                 per_env = {
-                    env: _scores(NMSE[(regime, env, model)][seed], 0.3 if model == "ffnn" else 0.01)
+                    env: _scores(NMSE[(regime, env, model)][seed], violation, TRUE_VIOLATION[env])
                     for env in CELLS.values()
                 }
                 test = {**_scores(99.0, 0.5), "per_env": per_env}  # the pooled block is not any cell's
@@ -176,7 +181,9 @@ def test_the_conditions_map_is_the_paired_ratio_per_regime_and_scenario(study, t
     )
     assert float(friction[2].split(" ")[0]) == pytest.approx(np.exp(np.log(ratios).mean()), rel=2e-3)
     violation = section.split("Violation rate", 1)[1]
-    assert _row("## x\n" + violation, "x", "| `friction` |")[1] == "0.3 → 0.01"
+    # each column beside the truth's rate on that column's own test env (the pooled block has none)
+    friction = _row("## x\n" + violation, "x", "| `friction` |")
+    assert friction[1:] == ["0.3 → 0.01 (truth 0.05)", "0.3 → 0.01 (truth 0.7)"]
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert {r["trained_as"] for r in rows if r["scenario"] == "flat_to_incline"} == {"flat_and_transfer"}
 

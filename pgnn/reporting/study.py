@@ -48,6 +48,7 @@ class MapEntry:
     scenario: str
     ratio: stats.PairedRatio
     violation: dict[str, Stat]  # model -> its test violation rate over seeds
+    violation_true: Stat | None = None  # the test labels' own violation rate (the reference for both models)
     holm_p: float | None = None  # the Wilcoxon p adjusted for every comparison of the map (Holm)
 
     @property
@@ -76,7 +77,10 @@ def conditions_map(runs: list[Run], cells: list[Cell]) -> list[MapEntry]:
                 for model in ("ffnn", "pgnn")
                 if (cell := main_cell(in_regime, scenario, model)) is not None
             }
-            entries.append(MapEntry(regime, scenario, ratio, violation))
+            # the labels are the same test samples for every model and seed: FFNN's cell carries their rate
+            truth = main_cell(in_regime, scenario, "ffnn")
+            violation_true = truth.metrics.get("violation_rate_true") if truth is not None else None
+            entries.append(MapEntry(regime, scenario, ratio, violation, violation_true))
     adjusted = stats.holm_adjust([e.ratio.p_value for e in entries])
     return [dataclasses.replace(e, holm_p=p) for e, p in zip(entries, adjusted, strict=True)]
 
@@ -117,7 +121,10 @@ def conditions_markdown(entries: list[MapEntry], figure: str | None) -> list[str
         )
     lines += [
         "",
-        "Violation rate (fraction of in-contact test samples with uᵀJ_c q̈ < 0), FFNN → PGNN, means over seeds:",
+        "Violation rate (fraction of in-contact test samples with uᵀJ_c q̈ < 0), FFNN → PGNN, means over seeds, "
+        "and in parentheses that of the test set's true q̈ (which is not 0 where the contact slides: the "
+        "first-order constraint is then not what the truth obeys, so a rate below the truth's is no sign of "
+        "a better model):",
         "",
     ]
     lines += _map_table(regimes, scenarios, by_key, _violation_cell)
@@ -142,7 +149,11 @@ def _violation_cell(entry: MapEntry) -> str:
     ffnn, pgnn = (entry.violation.get(m) for m in ("ffnn", "pgnn"))
     if ffnn is None or pgnn is None or ffnn.mean is None or pgnn.mean is None:
         return "—"
-    return f"{stats.format_number(ffnn.mean, 3)} → {stats.format_number(pgnn.mean, 3)}"
+    text = f"{stats.format_number(ffnn.mean, 3)} → {stats.format_number(pgnn.mean, 3)}"
+    truth = entry.violation_true
+    if truth is not None and truth.mean is not None:
+        text += f" (truth {stats.format_number(truth.mean, 3)})"
+    return text
 
 
 def _map_cell(entry: MapEntry) -> str:
