@@ -603,6 +603,7 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
     results = json.loads((subset / RESULTS_FILE).read_text())
     (subset / RESULTS_FILE).write_text(json.dumps({**results, "train_trajectories": 2}))
     _write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
+    _write_job(copy, "flat", "pgnn", 0, {"nmse": 0.5, "mse": 0.4}, {"name": "constant", "value": 10})  # λ ablation
     out = tmp_path / "report"
     text = report([copy], out).read_text()
     section = _section(text, "Closed-loop rollouts")
@@ -637,8 +638,12 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
             _assert_estimate(cells[index], np.mean(values), _exact_bootstrap_ci(values))
         assert cells[6] == "0.42 [0.42, 0.42]"  # the simulator's own penetration beside the model's
     missing = next(line for line in section.splitlines() if "have no rollouts.json" in line)
-    assert missing.startswith("14 of 26 runs have no rollouts.json (1 of them an out-of-date one")
-    assert "; 1 of them trained on fewer trajectories or on a fold other than 0)" in missing
+    assert missing.startswith("15 of 27 runs have no rollouts.json (1 of them an out-of-date one")
+    assert "; 1 of them trained on fewer trajectories or on a fold other than 0; " in missing
+    assert (
+        "; 1 of them PGNN with a λ schedule other than the paper's (λ = 50 constant), as the λ ablation's are)"
+        in missing
+    )
     assert "`python -m pgnn.rollouts copy`" in missing
     rows = {(r["model"], r["seed"], r["scenario"]): r for r in csv.DictReader((out / "results.csv").open())}
     assert float(rows[("ffnn", "3", "flat")]["rollout_tracking_rms_mm"]) == TRACKING_MM["ffnn"][3]

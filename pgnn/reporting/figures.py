@@ -80,14 +80,14 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path, *, suffix: str = 
     fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.6), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
         for name, points in schedule_series(pgnn, scenario).items():
-            points = [p for p in points if p[1].metrics["mse"].mean is not None]
+            points = [p for p in points if _defined(p[1], "mse", "violation_rate")]
             rates = [p[1].metrics["violation_rate"].mean for p in points]
             mses = [p[1].metrics["mse"].mean for p in points]
             ax.plot(rates, mses, marker="o", label=name)
             for (magnitude, _), rate, mse in zip(points, rates, mses, strict=True):
                 ax.annotate(f"{magnitude:g}", (rate, mse), fontsize=6, xytext=(3, 3), textcoords="offset points")
         ffnn = main_cell(cells, scenario, "ffnn")
-        if ffnn and ffnn.metrics["mse"].mean is not None:
+        if ffnn and _defined(ffnn, "mse", "violation_rate"):
             rate, mse = ffnn.metrics["violation_rate"].mean, ffnn.metrics["mse"].mean
             ax.scatter([rate], [mse], marker="s", color="grey", label="FFNN", zorder=3)
         ax.set_yscale("log")
@@ -100,6 +100,11 @@ def ablation_plots(cells: list[Cell], directory: pathlib.Path, *, suffix: str = 
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def _defined(cell: Cell, *metrics: str) -> bool:
+    """Whether every one of ``metrics`` has a mean over the cell's runs (a run may not have recorded one)."""
+    return all(cell.metrics[m].mean is not None for m in metrics)
 
 
 def ci_error(stat: Stat | None) -> tuple[float, float]:

@@ -32,6 +32,7 @@ from pgnn.reporting.tables import (
     METRICS,
     OTHER_RUNS_COLUMNS,
     PAPER_MODELS,
+    PAPER_SCHEDULE,
     PAPER_TABLE1,
     PAPER_TABLE2,
     PAPER_TABLE_COLUMNS,
@@ -326,8 +327,14 @@ def _rollouts(
     missing = [r for r in runs if r.rollouts is None]
     if missing:
         stale = {s.path.parent for s in sweep.stale_rollouts} & {r.path for r in missing}
-        # data-efficiency and other-fold runs are rarely rolled out (the README's study does not): say how many
-        subsets = sum(r.train_trajectories is not None or r.fold != 0 for r in missing)
+        # data-efficiency, other-fold and λ-ablation runs are rarely rolled out (the README's study does not):
+        # say how many, so that a table without them does not read as an unfinished study
+        subset = [r.train_trajectories is not None or r.fold != 0 for r in missing]
+        subsets = sum(subset)
+        other_schedules = sum(
+            not is_subset and r.schedule not in ("-", PAPER_SCHEDULE)
+            for r, is_subset in zip(missing, subset, strict=True)
+        )
         parts = []
         if stale:
             parts.append(
@@ -335,6 +342,11 @@ def _rollouts(
             )
         if subsets:
             parts.append(f"{subsets} of them trained on fewer trajectories or on a fold other than 0")
+        if other_schedules:
+            parts.append(
+                f"{other_schedules} of them PGNN with a λ schedule other than the paper's (λ = 50 constant), "
+                "as the λ ablation's are"
+            )
         because = f" ({'; '.join(parts)})" if parts else ""
         lines += [
             "",
