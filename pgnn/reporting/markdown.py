@@ -327,14 +327,14 @@ def _rollouts(
     missing = [r for r in runs if r.rollouts is None]
     if missing:
         stale = {s.path.parent for s in sweep.stale_rollouts} & {r.path for r in missing}
+
         # data-efficiency, other-fold and λ-ablation runs are rarely rolled out (the README's study does not):
         # say how many, so that a table without them does not read as an unfinished study
-        subset = [r.train_trajectories is not None or r.fold != 0 for r in missing]
-        subsets = sum(subset)
-        other_schedules = sum(
-            not is_subset and r.schedule not in ("-", PAPER_SCHEDULE)
-            for r, is_subset in zip(missing, subset, strict=True)
-        )
+        def trained_on_less(run: Run) -> bool:
+            return run.train_trajectories is not None or run.fold != 0
+
+        subsets = sum(map(trained_on_less, missing))
+        other_schedules = sum(not trained_on_less(r) and r.schedule not in ("-", PAPER_SCHEDULE) for r in missing)
         parts = []
         if stale:
             parts.append(

@@ -72,13 +72,10 @@ def conditions_map(runs: list[Run], cells: list[Cell]) -> list[MapEntry]:
             ratio = paired_ratio(mine, scenario, metric=RATIO_METRIC)
             if ratio.n == 0:
                 continue
-            violation = {
-                model: cell.metrics["violation_rate"]
-                for model in ("ffnn", "pgnn")
-                if (cell := main_cell(in_regime, scenario, model)) is not None
-            }
+            model_cells = {m: main_cell(in_regime, scenario, m) for m in ("ffnn", "pgnn")}
+            violation = {m: cell.metrics["violation_rate"] for m, cell in model_cells.items() if cell is not None}
             # the labels are the same test samples for every model and seed: FFNN's cell carries their rate
-            truth = main_cell(in_regime, scenario, "ffnn")
+            truth = model_cells["ffnn"]
             violation_true = truth.metrics.get("violation_rate_true") if truth is not None else None
             entries.append(MapEntry(regime, scenario, ratio, violation, violation_true))
     adjusted = stats.holm_adjust([e.ratio.p_value for e in entries])
