@@ -1,0 +1,33 @@
+"""The library behind ``python -m pgnn.train``: config checks, job identity, building the Lightning objects, training.
+
+Rooms: ``checks`` (every setting validated once, before any data or directory), ``identity`` (config
+hash, group key, run id), ``job`` (planning a job, claiming its directory, cleaning up a failed start),
+``build`` (data module, module, callbacks, trainer), ``group`` (training a group of members),
+``record`` (results.json and the loggers' test scores), ``logs`` (what training says in the log).
+"""
+
+from pgnn.training.build import build_datamodule
+from pgnn.training.checks import build_schedule, check_config, schedule_params
+from pgnn.training.group import train, train_group
+from pgnn.training.identity import MEMBER_SETTINGS, member_group_key, run_config_hash, run_id
+from pgnn.training.job import JobPlan, on_job_failed, plan_job
+from pgnn.training.logs import log_lightning_through_hydra
+from pgnn.training.record import hyperparameters
+
+__all__ = [
+    "MEMBER_SETTINGS",
+    "JobPlan",
+    "build_datamodule",
+    "build_schedule",
+    "check_config",
+    "hyperparameters",
+    "log_lightning_through_hydra",
+    "member_group_key",
+    "on_job_failed",
+    "plan_job",
+    "run_config_hash",
+    "run_id",
+    "schedule_params",
+    "train",
+    "train_group",
+]
