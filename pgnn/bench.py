@@ -66,58 +66,28 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def run(args: argparse.Namespace) -> dict:
     from pgnn.benchmarks import ensemble, generation, sweep, training
 
-    trajectories = args.trajectories or (6 if args.quick else 60)
-    period = 1 if args.quick else 10
-    epochs = args.epochs or (1 if args.quick else 3)
+    sizes = _sizes(args)
+    trajectories, period, epochs = sizes["trajectories"], sizes["period_s"], sizes["epochs"]
     steps = args.steps or (2000 if args.quick else 20000)
     env_override = [f"env.n_trajectories={trajectories}", f"env.period_s={period}"]
-    scenario = {"flat_horizontal": "flat", "incline_horizontal": "incline"}.get(args.env)
-    if scenario is None:
-        raise ConfigError(f"--env {args.env!r} is invalid: allowed flat_horizontal or incline_horizontal")
     data_dir = args.data_dir or pathlib.Path("outputs/datasets")
-    train_overrides = [
-        f"scenario={scenario}",
-        f"scenario.envs.{args.env}.n_trajectories={trajectories}",
-        f"scenario.envs.{args.env}.period_s={period}",
-        f"paths.data_dir={data_dir}",
-    ]
-    sweep_epochs = args.sweep_epochs or (1 if args.quick else 3)
+    train_overrides = _train_overrides(args, data_dir, trajectories=trajectories, period=period)
     experiments = args.experiments or (["table2"] if args.quick else ["table1", "table2"])
-    sweep_overrides = [
-        f"trainer.max_epochs={sweep_epochs}",
-        "callbacks.early_stopping=null",
-        f"paths.data_dir={data_dir.resolve()}",
-    ]
-    if args.quick:  # one scenario (the CLI cannot resize a swept scenario's envs), tiny data, one seed
-        sweep_overrides.append("scenario=flat_to_incline")
-        for env in ("flat_horizontal", "incline_horizontal"):
-            sweep_overrides += [
-                f"scenario.envs.{env}.n_trajectories={trajectories}",
-                f"scenario.envs.{env}.period_s={period}",
-            ]
-        sweep_overrides.append("seed=0")
-    else:  # the paper's 3 seeds (the experiments default to 10): the sizes the README's figures were measured at
-        sweep_overrides.append("seed=0,1,2")
+    sweep_overrides = _sweep_overrides(args, data_dir, sizes)
     result: dict = {
         "when": datetime.datetime.now().isoformat(timespec="seconds"),
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpu": platform.processor()},
-        "sizes": {
-            "env": args.env,
-            "trajectories": trajectories,
-            "period_s": period,
-            "epochs": epochs,
-            "sweep_epochs": sweep_epochs,
-        },
+        "sizes": sizes,
     }
     if "training" not in args.skip:
         with tempfile.TemporaryDirectory(prefix="pgnn-bench-") as tmp:
             result["training"] = training.compare(train_overrides, epochs=epochs, output_dir=pathlib.Path(tmp))
     if "ensemble" not in args.skip:
-        sizes = tuple(args.members or ((3,) if args.quick else ensemble.SIZES))
-        result["sizes"]["members"] = list(sizes)
+        members = tuple(args.members or ((3,) if args.quick else ensemble.SIZES))
+        result["sizes"]["members"] = list(members)
         with tempfile.TemporaryDirectory(prefix="pgnn-bench-ensemble-") as tmp:
             result["ensemble"] = ensemble.compare(
-                train_overrides, epochs=epochs, sizes=sizes, output_dir=pathlib.Path(tmp)
+                train_overrides, epochs=epochs, sizes=members, output_dir=pathlib.Path(tmp)
             )
     if "memory" not in args.skip:
         result["peak_memory_mb"] = training.peak_memory_mb([*train_overrides, "trainer.max_epochs=1"])
@@ -133,6 +103,50 @@ def run(args: argparse.Namespace) -> dict:
                 experiments, sweep_overrides, jobs=args.sweep_jobs, output_dir=pathlib.Path(tmp)
             )
     return result
+
+
+def _sizes(args: argparse.Namespace) -> dict:
+    """What is timed, as the result's ``sizes`` records it: the env, its trajectories and period, the epochs."""
+    return {
+        "env": args.env,
+        "trajectories": args.trajectories or (6 if args.quick else 60),
+        "period_s": 1 if args.quick else 10,
+        "epochs": args.epochs or (1 if args.quick else 3),
+        "sweep_epochs": args.sweep_epochs or (1 if args.quick else 3),
+    }
+
+
+def _train_overrides(args: argparse.Namespace, data_dir: pathlib.Path, *, trajectories: int, period: int) -> list[str]:
+    """The ``train`` overrides of the training, ensemble and memory sections: the env's scenario, resized."""
+    scenario = {"flat_horizontal": "flat", "incline_horizontal": "incline"}.get(args.env)
+    if scenario is None:
+        raise ConfigError(f"--env {args.env!r} is invalid: allowed flat_horizontal or incline_horizontal")
+    return [
+        f"scenario={scenario}",
+        f"scenario.envs.{args.env}.n_trajectories={trajectories}",
+        f"scenario.envs.{args.env}.period_s={period}",
+        f"paths.data_dir={data_dir}",
+    ]
+
+
+def _sweep_overrides(args: argparse.Namespace, data_dir: pathlib.Path, sizes: dict) -> list[str]:
+    """The overrides of the timed sweeps: fixed epochs per job; ``--quick``: one tiny scenario and one seed."""
+    overrides = [
+        f"trainer.max_epochs={sizes['sweep_epochs']}",
+        "callbacks.early_stopping=null",
+        f"paths.data_dir={data_dir.resolve()}",
+    ]
+    if args.quick:  # one scenario (the CLI cannot resize a swept scenario's envs), tiny data, one seed
+        overrides.append("scenario=flat_to_incline")
+        for env in ("flat_horizontal", "incline_horizontal"):
+            overrides += [
+                f"scenario.envs.{env}.n_trajectories={sizes['trajectories']}",
+                f"scenario.envs.{env}.period_s={sizes['period_s']}",
+            ]
+        overrides.append("seed=0")
+    else:  # the paper's 3 seeds (the experiments default to 10): the sizes the README's figures were measured at
+        overrides.append("seed=0,1,2")
+    return overrides
 
 
 def format_table(result: dict) -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.metadata
-import json
 import logging
 import os
 import pathlib
@@ -30,6 +29,7 @@ from pgnn.errors import CheckpointError, ConfigError
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
+from pgnn.run_dir import RunDir
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}  # format -> default file suffix
 ONNX_OPSET = 18  # pinned so the file does not change with the torch version; onnxruntime >= 1.18 runs it
@@ -180,15 +180,14 @@ def _sidecar(
 
 def _model_name(checkpoint: pathlib.Path) -> str | None:
     """``model.name`` of the run that wrote ``checkpoint`` (``<run>/checkpoints/x.ckpt``), if it can be found."""
-    if checkpoint.resolve().parent.name != "checkpoints":  # not in a run directory: do not guess
+    run_dir = RunDir.of_checkpoint(checkpoint)
+    if run_dir is None:  # not in a run directory: do not guess
         return None
-    run_dir = checkpoint.resolve().parent.parent
-    with contextlib.suppress(OSError, ValueError, AttributeError):
-        name = json.loads((run_dir / "results.json").read_text()).get("model")
-        if isinstance(name, str):
-            return name
+    name = (run_dir.read_results() or {}).get("model")
+    if isinstance(name, str):
+        return name
     with contextlib.suppress(Exception):  # OmegaConf raises its own errors for a bad YAML file
-        name = OmegaConf.select(OmegaConf.load(run_dir / ".hydra" / "config.yaml"), "model.name")
+        name = OmegaConf.select(run_dir.read_config(), "model.name")
         if isinstance(name, str):
             return name
     return None

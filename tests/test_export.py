@@ -13,7 +13,7 @@ from hydra import compose, initialize
 from hydra.core.hydra_config import HydraConfig
 
 import pgnn.export as export_mod
-import pgnn.train as train_mod
+from pgnn import training
 from pgnn.modules.dynamics_module import DynamicsModule
 
 ENV = "flat_horizontal"
@@ -75,7 +75,7 @@ def trained(tmp_path_factory, data_dir):
             return_hydra_config=True,
         )
     HydraConfig().set_config(cfg)
-    results, objects = train_mod.train(cfg)
+    results, objects = training.train(cfg)
     return results, objects["datamodule"]
 
 

@@ -118,7 +118,7 @@ def test_experiments_define_the_paper_sweeps(experiment, params, jobs):
 
 
 def test_two_sweeps_started_together_get_different_directories():
-    code = "from pgnn.train import run_id; print(run_id())"
+    code = "from pgnn.training import run_id; print(run_id())"
     procs = [
         subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE, text=True) for _ in range(2)
     ]

@@ -6,7 +6,7 @@ import pytest
 import torch
 from test_train import make_cfg, run
 
-import pgnn.train as train_mod
+from pgnn import training
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.dynamics_module import DynamicsModule
@@ -67,7 +67,7 @@ def test_warm_start_trains_as_the_ffnn_and_a_projected_member_leaves_its_group_a
     # projection off for both epochs: the same training (and validation) as the FFNN of the seed
     warm = make_cfg(tmp_path / "warm", data_dir, "model=projected", "model.projection.warm_start_epochs=2")
     ffnn = make_cfg(tmp_path / "ffnn", data_dir, "model=ffnn")
-    warm_results, ffnn_results = train_mod.train_members([warm, ffnn])
+    warm_results, ffnn_results = training.train_group([warm, ffnn])
     alone, _ = run(tmp_path / "alone", data_dir, "model=ffnn")
     assert warm_results["best_val_mse"] == pytest.approx(ffnn_results["best_val_mse"], rel=1e-6)
     assert ffnn_results["test"]["mse"] == pytest.approx(alone["test"]["mse"], rel=1e-6)

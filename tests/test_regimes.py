@@ -209,7 +209,7 @@ def test_an_unknown_regime_names_the_key_and_lists_the_choices(tmp_path):
 
 
 def test_a_bad_noise_level_in_training_names_the_scenario_key(tmp_path):
-    from pgnn.train import build_datamodule
+    from pgnn.training import build_datamodule
 
     key = "scenario.envs.flat_horizontal.observation.q_noise_std"
     with pytest.raises(ConfigError, match=rf"{key}=-1 is invalid"):
@@ -219,7 +219,7 @@ def test_a_bad_noise_level_in_training_names_the_scenario_key(tmp_path):
 
 def test_training_records_the_regime_and_the_report_shows_it(tmp_path, data_root):
     from pgnn.report import report
-    from pgnn.train import train
+    from pgnn.training import train
 
     tiny = ["scenario.envs.flat_horizontal.n_trajectories=10"]  # fast: 1 s circles already
     paths = [f"paths.data_dir={data_root}", f"paths.output_dir={tmp_path}", f"output_dir={tmp_path / 'run'}"]

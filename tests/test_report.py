@@ -23,8 +23,8 @@ from conftest import REPO
 from test_statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
-from pgnn.reporting.collect import RESULTS_FILE, RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 from pgnn.reporting.tables import Stat, model_sort_key
+from pgnn.results import RESULTS_FILE, RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 
 SEEDS = range(6)
 # Average test MSE per seed. PGNN is lower than FFNN on every flat seed (resolved: 6 seeds, p = 2/64),
@@ -530,7 +530,7 @@ def test_report_reads_what_training_writes(tmp_path, data_dir):
     """Real tiny runs (FFNN and PGNN, one seed, one epoch): the table's cells are their results.json values."""
     from test_train import make_cfg  # here: the other tests need no training code
 
-    from pgnn.train import train
+    from pgnn.training import train
 
     tests = {}
     for model in ("ffnn", "pgnn"):

@@ -13,7 +13,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-import pgnn.train as train_mod
+from pgnn import training
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
 from pgnn.modules.dynamics_module import DynamicsModule
@@ -43,7 +43,7 @@ def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str, tiny: t
 
 
 def run(out, data_dir, *overrides):
-    return train_mod.train(make_cfg(out, data_dir, *overrides))
+    return training.train(make_cfg(out, data_dir, *overrides))
 
 
 @pytest.fixture(scope="module")

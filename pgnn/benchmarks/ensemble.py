@@ -2,7 +2,7 @@
 
 Side by side in one process, on the same data: the bare eager PyTorch loop
 (``training.bare_loop``), pgnn's path for one run uncompiled (``trainer.compile=false``) and
-compiled (a group of one), and groups of K members (``pgnn.train.train_members``: PGNN runs of
+compiled (a group of one), and groups of K members (``pgnn.training.train_group``: PGNN runs of
 seeds 0 … K-1, compiled). A group's figure is member-samples per second: each member steps
 through every training sample once an epoch, so a group of K trains K × (samples/s) of them.
 """
@@ -23,7 +23,7 @@ def compare(overrides: list[str], *, epochs: int, sizes: tuple[int, ...], output
     K = 1 is the single compiled run. The bare loop runs before and after the groups (drift of the
     machine's speed affects all sides alike); each group's first epoch (compilation) is left out.
     """
-    from pgnn.train import train_members
+    from pgnn.training import train_group
 
     common = [*overrides, "model=pgnn", f"trainer.max_epochs={epochs}", "callbacks.early_stopping=null"]
     before = bare_loop(compose_train(*common), epochs=epochs)["epoch_rates"]
@@ -31,7 +31,7 @@ def compare(overrides: list[str], *, epochs: int, sizes: tuple[int, ...], output
     def group(k: int, *flags: str) -> dict:
         where = output_dir / f"k{k}{'-eager' if flags else ''}"
         cfgs = [compose_train(*common, *flags, f"seed={seed}", f"output_dir={where / str(seed)}") for seed in range(k)]
-        results = train_members(cfgs)
+        results = train_group(cfgs)
         failed = [r for r in results if isinstance(r, Exception)]
         if failed:
             raise RuntimeError(f"a member of the benchmark's group of {k} failed: {failed[0]}")

@@ -9,7 +9,6 @@ so both time training only, and every job must end with an ``ok`` results.json.
 
 from __future__ import annotations
 
-import json
 import pathlib
 import subprocess
 import sys
@@ -19,7 +18,7 @@ from hydra.core.global_hydra import GlobalHydra
 
 from pgnn.benchmarks.training import compose_train
 from pgnn.data.dataset import load_dataset
-from pgnn.train import RESULTS_FILE
+from pgnn.run_dir import find_run_dirs
 
 
 def sweep_scenarios(experiment: str, overrides: list[str]) -> list[str]:
@@ -64,7 +63,7 @@ def run_sweep(experiment: str, overrides: list[str], *, sweep_dir: pathlib.Path,
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    statuses = [json.loads(path.read_text()).get("status") for path in sweep_dir.rglob(RESULTS_FILE)]
+    statuses = [(run.read_results() or {}).get("status") for run in find_run_dirs(sweep_dir)]
     if not statuses or any(status != "ok" for status in statuses):
         raise RuntimeError(f"sweep {experiment} in {sweep_dir}: job statuses {statuses}")
     return {"seconds": seconds, "runs": len(statuses)}

@@ -37,8 +37,8 @@ def compose_train(*overrides: str):
 
 
 def pgnn_path(cfg) -> dict:
-    """Train with ``pgnn.train.train`` exactly as a run does; samples/s of its training batches and its step."""
-    from pgnn.train import train
+    """Train with ``pgnn.training.train`` exactly as a run does; samples/s of its training batches and its step."""
+    from pgnn.training import train
 
     results, _ = train(cfg)
     return {"epoch_rates": results["throughput_per_epoch"], "training_step": results["training_step"]}
@@ -46,7 +46,7 @@ def pgnn_path(cfg) -> dict:
 
 def bare_loop(cfg, *, epochs: int) -> dict[str, float]:
     """The same arithmetic written directly: shuffled in-memory slices, forward, loss, backward, Adam step."""
-    from pgnn.train import build_datamodule
+    from pgnn.training import build_datamodule
 
     torch.set_num_threads(int(cfg.torch_threads))
     datamodule = build_datamodule(cfg)
