@@ -13,7 +13,7 @@ from pgnn.data.datamodule import ContactDataModule, TensorBatches
 from pgnn.data.dataset import Dataset
 from pgnn.data.splits import largest_radius_trajectories, split_trajectories, transfer_split
 from pgnn.errors import ConfigError
-from pgnn.train import build_datamodule
+from pgnn.training import build_datamodule, check_config
 
 
 def test_split_disjoint_complete_and_sized():
@@ -172,10 +172,10 @@ def test_tensor_batches_slice_and_shuffle_per_epoch():
     assert torch.equal(torch.cat([b["a"] for b in ordered]), torch.arange(10))
 
 
-def test_datamodule_rejects_bad_batch_size_and_unknown_env():
+def test_config_checks_reject_a_bad_batch_size_and_the_datamodule_an_unknown_env():
+    with pytest.raises(ConfigError, match=r"data\.batch_size = 0"):  # checked once, before the data module is built
+        check_config(_compose("data.batch_size=0"))
     cfg = _compose()
-    with pytest.raises(ConfigError, match=r"data\.batch_size = 0"):
-        ContactDataModule(envs=cfg.scenario.envs, train=["flat_horizontal"], test=["flat_horizontal"], batch_size=0)
     with pytest.raises(ConfigError, match=r"not in scenario\.envs"):
         ContactDataModule(envs=cfg.scenario.envs, train=["moon"], test=["flat_horizontal"])
 

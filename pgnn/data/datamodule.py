@@ -143,26 +143,7 @@ class ContactDataModule(L.LightningDataModule):
         steps_per_block: int = 1,
     ) -> None:
         super().__init__()
-        for key, value in (
-            ("data.batch_size", batch_size),
-            ("data.eval_batch_size", eval_batch_size),
-            ("data.steps_per_block", steps_per_block),
-        ):
-            if int(value) != value or value < 1:
-                raise ConfigError(f"{key} = {value} is invalid: must be an integer >= 1")
-        if workers is None or int(workers) < 1:
-            raise ConfigError(f"workers = {workers} is invalid: must be an integer >= 1")
-        if holdout not in HOLDOUTS:
-            raise ConfigError(f"scenario.holdout = {holdout!r} is invalid; allowed: {', '.join(HOLDOUTS)}")
-        if not train or not test:
-            raise ConfigError(f"scenario.train = {list(train)}, scenario.test = {list(test)}: both must be non-empty")
-        for name in [*train, *test]:
-            if name not in envs:
-                raise ConfigError(
-                    f"scenario names env {name!r}, which is not in scenario.envs; allowed: {sorted(envs)}"
-                )
-        for name in dict.fromkeys([*train, *test]):  # every generation setting, before any long work
-            validate_env_config(envs[name], workers=int(workers), key_prefix=f"scenario.envs.{name}")
+        _check_scenario(envs, train, test, holdout=holdout, workers=workers)
         self.envs = dict(envs)
         self.train_envs = list(train)
         self.test_envs = list(test)
@@ -174,28 +155,48 @@ class ContactDataModule(L.LightningDataModule):
         self.steps_per_block = int(steps_per_block)
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
-        self.splits: dict[str, Split] = {}
-        for name in self.env_names:
-            n_trajectories = int(self.envs[name].n_trajectories)
-            if name not in self.train_envs:  # unseen in training: every trajectory is a test trajectory
-                self.splits[name] = transfer_split(n_trajectories, name=f"env {name}")
-                continue
-            held_out = None
-            if holdout == "largest_radius":
-                held_out = largest_radius_trajectories(n_trajectories, self.envs[name].circle.radii, name=f"env {name}")
-            self.splits[name] = split_trajectories(
-                n_trajectories,
+        self.splits: dict[str, Split] = {
+            name: self._split(
+                name,
+                holdout=holdout,
                 test_fraction=test_fraction,
                 val_fraction=val_fraction,
-                seed=split_seed,
-                name=f"env {name}",
-                need=("train", "val", "test") if name in self.test_envs else ("train", "val"),
-                test=held_out,
-                n_used=train_trajectories,
+                split_seed=split_seed,
+                train_trajectories=train_trajectories,
             )
+            for name in self.env_names
+        }
         self.datasets: dict[str, Dataset] = {}
         self.parts: dict[str, dict[str, Tensor]] = {}
         self.normaliser: Normaliser | None = None
+
+    def _split(
+        self,
+        name: str,
+        *,
+        holdout: str,
+        test_fraction: float,
+        val_fraction: float,
+        split_seed: int,
+        train_trajectories: int | None,
+    ) -> Split:
+        """Env ``name``'s trajectory split: all to test when unseen in training, else its held-out fold."""
+        n_trajectories = int(self.envs[name].n_trajectories)
+        if name not in self.train_envs:  # unseen in training: every trajectory is a test trajectory
+            return transfer_split(n_trajectories, name=f"env {name}")
+        held_out = None
+        if holdout == "largest_radius":
+            held_out = largest_radius_trajectories(n_trajectories, self.envs[name].circle.radii, name=f"env {name}")
+        return split_trajectories(
+            n_trajectories,
+            test_fraction=test_fraction,
+            val_fraction=val_fraction,
+            seed=split_seed,
+            name=f"env {name}",
+            need=("train", "val", "test") if name in self.test_envs else ("train", "val"),
+            test=held_out,
+            n_used=train_trajectories,
+        )
 
     @property
     def hashes(self) -> dict[str, str]:
@@ -207,7 +208,7 @@ class ContactDataModule(L.LightningDataModule):
             load_dataset(self.envs[name], data_dir=self.data_dir, workers=self.workers)
 
     def setup(self, stage: str | None = None) -> None:
-        if self.parts:  # idempotent: train.py sets up early to hand the statistics to the module
+        if self.parts:  # idempotent: pgnn.training sets up early to hand the statistics to the module
             return
         for name in self.env_names:
             self.datasets[name] = load_dataset(self.envs[name], data_dir=self.data_dir, workers=self.workers)
@@ -272,3 +273,22 @@ class ContactDataModule(L.LightningDataModule):
 
     def test_dataloader(self) -> TensorBatches:
         return self._batches("test", batch_size=self.eval_batch_size, shuffle=False)
+
+
+def _check_scenario(
+    envs: Mapping[str, DictConfig], train: Sequence[str], test: Sequence[str], *, holdout: str, workers: int
+) -> None:
+    """The scenario's env names and holdout, and every generation setting of its envs, before any long work.
+
+    The batch sizes and ``workers`` themselves are checked with the rest of the training config
+    (``pgnn.training.check_config``), before this module is built.
+    """
+    if holdout not in HOLDOUTS:
+        raise ConfigError(f"scenario.holdout = {holdout!r} is invalid; allowed: {', '.join(HOLDOUTS)}")
+    if not train or not test:
+        raise ConfigError(f"scenario.train = {list(train)}, scenario.test = {list(test)}: both must be non-empty")
+    for name in [*train, *test]:
+        if name not in envs:
+            raise ConfigError(f"scenario names env {name!r}, which is not in scenario.envs; allowed: {sorted(envs)}")
+    for name in dict.fromkeys([*train, *test]):
+        validate_env_config(envs[name], workers=int(workers), key_prefix=f"scenario.envs.{name}")

@@ -89,13 +89,32 @@ def split_trajectories(
             raise ConfigError(f"{key} = {value} is invalid: must be in [0, 1)")
     seed = _check_seed(seed)
     n = int(n_trajectories)
-    if test is None:
-        n_test = round(test_fraction * n)
-        n_folds = max(n // n_test, 1) if n_test else 1
-        permutation, fold = divmod(seed, n_folds)
-        order = np.random.default_rng([permutation, _TEST_STREAM]).permutation(n)
-        test = order[fold * n_test : (fold + 1) * n_test]
-    test = np.asarray(test, dtype=np.int64)
+    test = _test_fold(n, test_fraction, seed) if test is None else np.asarray(test, dtype=np.int64)
+    train, val = _train_and_val(n, test, val_fraction=val_fraction, seed=seed, n_used=n_used, name=name)
+    split = Split(train=np.sort(train), val=np.sort(val), test=np.sort(test))
+    for part in need:
+        if len(getattr(split, part)) == 0:
+            raise ConfigError(
+                f"{name}: n_trajectories = {n} with data.test_fraction = {test_fraction} and "
+                f"data.val_fraction = {val_fraction} leaves an empty {part} set; allowed: settings that give "
+                f"every needed part (train, val for training envs; test for test envs) at least one trajectory"
+            )
+    return split
+
+
+def _test_fold(n: int, test_fraction: float, seed: int) -> np.ndarray:
+    """Fold ``seed`` of ``test_fraction`` of ``0..n-1``: a slice of the permutation ``seed // n_folds``."""
+    n_test = round(test_fraction * n)
+    n_folds = max(n // n_test, 1) if n_test else 1
+    permutation, fold = divmod(seed, n_folds)
+    order = np.random.default_rng([permutation, _TEST_STREAM]).permutation(n)
+    return np.asarray(order[fold * n_test : (fold + 1) * n_test], dtype=np.int64)
+
+
+def _train_and_val(
+    n: int, test: np.ndarray, *, val_fraction: float, seed: int, n_used: int | None, name: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The non-test trajectories drawn into (train, val) in the validation draw's order (``n_used``: its first)."""
     rest = np.setdiff1d(np.arange(n), test)
     order = np.random.default_rng([seed, _VAL_STREAM, n]).permutation(rest)
     if n_used is None:
@@ -108,17 +127,7 @@ def split_trajectories(
             )
         order = order[: int(n_used)]
         n_val = max(round(val_fraction * int(n_used)), 1 if val_fraction > 0 else 0)
-    val = order[:n_val]
-    train = order[n_val:]
-    split = Split(train=np.sort(train), val=np.sort(val), test=np.sort(test))
-    for part in need:
-        if len(getattr(split, part)) == 0:
-            raise ConfigError(
-                f"{name}: n_trajectories = {n} with data.test_fraction = {test_fraction} and "
-                f"data.val_fraction = {val_fraction} leaves an empty {part} set; allowed: settings that give "
-                f"every needed part (train, val for training envs; test for test envs) at least one trajectory"
-            )
-    return split
+    return order[n_val:], order[:n_val]
 
 
 def transfer_split(n_trajectories: int, *, name: str = "env") -> Split:
