@@ -14,8 +14,8 @@ from pgnn.reporting.statistics import (
     bootstrap_mean_ci,
     describe,
     format_estimate,
+    geometric_mean_ratio,
     is_resolved,
-    paired_ratio,
     smallest_p_value,
     verdict,
     wilcoxon_signed_rank,
@@ -169,10 +169,10 @@ def test_a_bad_confidence_is_refused():
 
 
 def test_the_ratio_is_the_geometric_mean_of_the_per_pair_ratios():
-    r = paired_ratio([2.0, 1.0], [1.0, 2.0])  # ratios 2 and 0.5: geometrically no change (arithmetically 1.25)
+    r = geometric_mean_ratio([2.0, 1.0], [1.0, 2.0])  # ratios 2 and 0.5: geometrically no change (arithmetically 1.25)
     assert r.ratio == pytest.approx(1.0) and r.n == 2
     a, b = [3.0, 5.0, 2.0, 7.0, 4.0], [1.0, 2.0, 1.5, 2.0, 3.0]
-    forward, backward = paired_ratio(a, b), paired_ratio(b, a)
+    forward, backward = geometric_mean_ratio(a, b), geometric_mean_ratio(b, a)
     assert forward.ratio == pytest.approx(math.prod(x / y for x, y in zip(a, b, strict=True)) ** (1 / 5))
     assert backward.ratio == pytest.approx(1 / forward.ratio)  # the direction does not change the verdict
     assert backward.ci.low == pytest.approx(1 / forward.ci.high) and backward.ci.high == pytest.approx(
@@ -185,35 +185,35 @@ def test_clearly_different_pairs_are_resolved():
     rng = np.random.default_rng(2)
     ffnn = rng.uniform(1.0, 3.0, size=8)
     pgnn = ffnn * 0.5 * np.exp(rng.normal(0, 0.05, size=8))  # PGNN's error half the FFNN's, seed by seed
-    r = paired_ratio(ffnn, pgnn)
+    r = geometric_mean_ratio(ffnn, pgnn)
     assert r.ci.low > 1.0 and r.ratio == pytest.approx(2.0, rel=0.1) and r.p_value == 2 / 256
     assert is_resolved(r) and verdict(r) == "PGNN lower"
     assert describe(r).startswith("PGNN lower (FFNN / PGNN 2") and "p = 0.00781, 8 seeds)" in describe(r)
-    assert verdict(paired_ratio(pgnn, ffnn), numerator="PGNN", denominator="FFNN") == "PGNN lower"
+    assert verdict(geometric_mean_ratio(pgnn, ffnn), numerator="PGNN", denominator="FFNN") == "PGNN lower"
 
 
 def test_a_comparison_with_no_consistent_direction_is_not_resolved():
-    r = paired_ratio([1.0, 2.0, 1.5, 1.2, 0.9, 1.1, 1.3], [1.1, 1.8, 1.6, 1.1, 1.0, 1.0, 1.35])
+    r = geometric_mean_ratio([1.0, 2.0, 1.5, 1.2, 0.9, 1.1, 1.3], [1.1, 1.8, 1.6, 1.1, 1.0, 1.0, 1.35])
     assert r.ci.low < 1.0 < r.ci.high and r.p_value > 0.5
     assert not is_resolved(r) and describe(r).startswith("not resolved (FFNN / PGNN ")
     assert "cannot give" not in describe(r)  # 7 seeds could
 
 
 def test_three_seeds_in_one_direction_are_not_resolved():
-    r = paired_ratio([2.0, 3.0, 2.5], [1.0, 1.2, 1.1])  # ratios 2, 2.5, 2.27: the CI (their range) excludes 1
+    r = geometric_mean_ratio([2.0, 3.0, 2.5], [1.0, 1.2, 1.1])  # ratios 2, 2.5, 2.27: the CI (their range) excludes 1
     assert r.ci.excludes(1.0) and r.p_value == 0.25 and not is_resolved(r)
     assert describe(r) == "not resolved (FFNN / PGNN 2.25 [2, 2.5], p = 0.25, 3 seeds; 3 seeds cannot give p < 0.05)"
 
 
 def test_without_pairs_or_with_one():
-    assert paired_ratio([], []) == PairedRatio(None, None, None, 0)
-    assert describe(paired_ratio([], [])) == "no paired seeds"
-    one = paired_ratio([2.0], [1.0])
+    assert geometric_mean_ratio([], []) == PairedRatio(None, None, None, 0)
+    assert describe(geometric_mean_ratio([], [])) == "no paired seeds"
+    one = geometric_mean_ratio([2.0], [1.0])
     assert one.ratio == 2.0 and one.ci is None and one.p_value == 1.0 and not is_resolved(one)
     with pytest.raises(ValueError, match="> 0"):
-        paired_ratio([1.0, 0.0], [1.0, 1.0])
+        geometric_mean_ratio([1.0, 0.0], [1.0, 1.0])
     with pytest.raises(ValueError, match="equal length"):
-        paired_ratio([1.0, 2.0], [1.0])
+        geometric_mean_ratio([1.0, 2.0], [1.0])
 
 
 def test_estimates_are_formatted_with_the_interval():

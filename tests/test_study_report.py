@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 
 from pgnn.report import report
-from pgnn.reporting.collect import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION, collect
+from pgnn.reporting.collect import collect
+from pgnn.reporting.section_key import SectionKey
+from pgnn.reporting.sections.tip_height import tip_height_examples
 from pgnn.reporting.statistics import holm_adjust
-from pgnn.reporting.study import tip_height_examples
+from pgnn.results import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 
 SEEDS = range(6)
 # per-seed nMSE on each test env of a flat_and_transfer run: (regime, env, model) -> values
@@ -258,8 +260,8 @@ def test_the_tip_height_example_is_one_trajectory_of_the_lowest_seed_both_models
         offset = 0.002 if model == "ffnn" else 0.001
         (job / ROLLOUTS_FILE).write_text(json.dumps(_trace_rollouts(results, offset + seed * 1e-4)))
     examples = tip_height_examples(collect([copy]).runs)
-    assert list(examples) == ["smooth"]  # friction has no rollouts
-    example = examples["smooth"]
+    assert list(examples) == [SectionKey("smooth")]  # friction has no rollouts
+    example = examples[SectionKey("smooth")]
     assert (example["scenario"], example["seed"], example["index"]) == ("flat", 1, 7)  # no 45° rollouts: flat
     assert example["traces"]["ffnn"]["model_height_m"] == [0.0021] * 3
     assert example["traces"]["pgnn"]["model_height_m"] == [0.0011] * 3

@@ -11,14 +11,11 @@ import re
 from omegaconf import OmegaConf
 
 from pgnn.errors import ConfigError
+from pgnn.reporting.section_key import NO_REGIME, PAPER_PROTOCOL, SectionKey
+from pgnn.results import check_results
+from pgnn.run_dir import RunDir, find_job_dirs, find_run_dirs
 
-RESULTS_FILE = "results.json"
-RESULTS_FORMAT_VERSION = 1  # the results.json format this report reads (pgnn.train writes it)
-ROLLOUTS_FILE = "rollouts.json"  # beside results.json: closed-loop rollouts of the run (python -m pgnn.rollouts)
-ROLLOUTS_FORMAT_VERSION = 2  # the rollouts.json format pgnn.rollouts writes and this report reads (2: traces)
 PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
-NO_REGIME = "—"  # the regime of a run whose results.json predates regimes
-PAPER_PROTOCOL = "paper"  # conf/protocol/paper.yaml: early stopping with patience 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,13 +63,14 @@ class Run:
 
     @property
     def regime(self) -> str:
-        """The contact regime of the run's data (``regime=``; ``—`` before regimes), with a protocol not the paper's.
+        """The contact regime of the run's data (``regime=``; ``—`` before regimes)."""
+        return self.results.get("regime", NO_REGIME)
 
-        The report's sections are per regime and protocol (``smooth``, ``smooth, protocol budget``): runs that
-        learned from other data or trained by another rule are never averaged together.
-        """
-        regime = self.results.get("regime", NO_REGIME)
-        return regime if self.protocol == PAPER_PROTOCOL else f"{regime}, protocol {self.protocol}"
+    @property
+    def key(self) -> SectionKey:
+        """The run's regime and protocol: the report's sections are per key, so runs that learned from other
+        data or trained by another rule are never averaged together."""
+        return SectionKey(self.regime, self.protocol)
 
     @property
     def model(self) -> str:
@@ -115,11 +113,17 @@ class Unfinished:
     seed: int | None
     regime: str = NO_REGIME
 
+    @property
+    def key(self) -> SectionKey:
+        """The job's section key. Its protocol is not read from its config: it is held to the paper protocol's
+        tables (a job of another protocol counts as a missing seed of the paper protocol's)."""
+        return SectionKey(self.regime)
+
     @classmethod
-    def from_job_dir(cls, path: pathlib.Path) -> Unfinished:
-        cfg = OmegaConf.load(path / ".hydra" / "config.yaml")
+    def from_job_dir(cls, job: RunDir) -> Unfinished:
+        cfg = job.read_config()
         return cls(
-            path=path,
+            path=job.path,
             scenario=OmegaConf.select(cfg, "scenario.name"),
             model=OmegaConf.select(cfg, "model.name"),
             seed=OmegaConf.select(cfg, "seed"),
@@ -178,34 +182,22 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
     for root in directories:
         if not root.is_dir():
             raise ConfigError(f"report directory {str(root)!r} does not exist")
-        found = sorted(root.rglob(RESULTS_FILE))
-        for path in found:
+        for run_dir in find_run_dirs(root):
             try:
-                results = json.loads(path.read_text())
-                version = results.get("format_version")
-                if version != RESULTS_FORMAT_VERSION:
-                    raise ValueError(
-                        f"written by another pgnn version (results format {version!r}; this pgnn reads "
-                        f"{RESULTS_FORMAT_VERSION}): re-run that job or report it with the pgnn that wrote it"
-                    )
-                if results.get("status") != "ok" or "test" not in results:
-                    raise ValueError(f"status {results.get('status')!r}")
+                results = json.loads(run_dir.results_file.read_text())
+                check_results(results)
             except (ValueError, KeyError, TypeError) as err:
-                skipped.append(Skipped(path, str(err)))
+                skipped.append(Skipped(run_dir.results_file, str(err)))
                 continue
-            rollouts, problem = read_rollouts(path.parent, results)
+            rollouts, problem = run_dir.read_rollouts(results)
             if problem is not None:
-                stale.append(Skipped(path.parent / ROLLOUTS_FILE, problem))
-            views, problem = cell_views(Run(path=path.parent, results=results, rollouts=rollouts))
+                stale.append(Skipped(run_dir.rollouts_file, problem))
+            views, problem = cell_views(Run(path=run_dir.path, results=results, rollouts=rollouts))
             if problem is not None:
-                skipped.append(Skipped(path, problem))
+                skipped.append(Skipped(run_dir.results_file, problem))
             runs += views
         finished = {r.path for r in runs}
-        unfinished += [
-            Unfinished.from_job_dir(cfg.parent.parent)
-            for cfg in sorted(root.rglob(".hydra/config.yaml"))
-            if cfg.parent.parent not in finished
-        ]
+        unfinished += [Unfinished.from_job_dir(job) for job in find_job_dirs(root) if job.path not in finished]
         expected += [_expected_in(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
     if skipped and not runs:
         raise ConfigError("no usable results.json: " + "; ".join(map(str, skipped)))
@@ -281,41 +273,13 @@ def baselines_for_every_protocol(runs: list[Run]) -> list[Run]:
     protocols: dict[str, set[str]] = {}
     for run in runs:
         if not run.results.get("baseline"):
-            protocols.setdefault(run.results.get("regime", NO_REGIME), set()).add(run.protocol)
+            protocols.setdefault(run.regime, set()).add(run.protocol)
     views = []
     for run in runs:
         if run.results.get("baseline"):
-            for protocol in sorted(protocols.get(run.results.get("regime", NO_REGIME), set()) - {run.protocol}):
+            for protocol in sorted(protocols.get(run.regime, set()) - {run.protocol}):
                 views.append(dataclasses.replace(run, results={**run.results, "protocol": protocol}))
     return views
-
-
-def read_rollouts(run_dir: pathlib.Path, results: dict) -> tuple[dict | None, str | None]:
-    """The run's rollouts.json when it belongs to this results.json, and why not when there is one that does not.
-
-    It belongs when it was written for the same checkpoint and config hash (a job re-run into the same
-    directory leaves the rollouts of its earlier result behind) in the format this report reads.
-
-    Returns:
-        (rollouts, None), (None, None) without a rollouts.json, or (None, the reason it is not used).
-    """
-    path = run_dir / ROLLOUTS_FILE
-    if not path.is_file():
-        return None, None
-    try:
-        rollouts = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        return None, f"unreadable ({err})"
-    if not isinstance(rollouts, dict) or rollouts.get("format_version") != ROLLOUTS_FORMAT_VERSION:
-        version = rollouts.get("format_version") if isinstance(rollouts, dict) else None
-        return None, f"rollouts format {version!r}; this pgnn reads {ROLLOUTS_FORMAT_VERSION}"
-    if not isinstance(rollouts.get("mean"), dict):
-        return None, "no mean metrics"
-    if rollouts.get("checkpoint") != (results.get("checkpoint") or "") or rollouts.get("config_hash") != results.get(
-        "config_hash"
-    ):
-        return None, "written for an earlier result in this directory (another checkpoint or config)"
-    return rollouts, None
 
 
 # What makes two runs the same experiment, with the λ schedule (not where they wrote, nor which sweep ran them).
@@ -364,7 +328,7 @@ def _expected_in(multirun_yaml: pathlib.Path) -> int | None:
     rewrites multirun.yaml with its own sweep: the jobs the earlier launches started are expected too.
     """
     planned = _expected_jobs(multirun_yaml)
-    started = sum(1 for _ in multirun_yaml.parent.rglob(".hydra/config.yaml"))
+    started = len(find_job_dirs(multirun_yaml.parent))
     return None if planned is None else max(planned, started)
 
 

@@ -143,7 +143,7 @@ def smallest_p_value(n: int) -> float:
     return min(1.0, 2.0 ** (1 - n))
 
 
-def paired_ratio(
+def geometric_mean_ratio(
     numerator: Sequence[float],
     denominator: Sequence[float],
     *,

@@ -7,7 +7,8 @@ import statistics
 from collections import defaultdict
 
 from pgnn.reporting import statistics as stats
-from pgnn.reporting.collect import NO_REGIME, Run
+from pgnn.reporting.collect import Run
+from pgnn.reporting.section_key import SectionKey
 
 # Average test MSE from the paper (standardised with the training environment's statistics), (scenario, model) -> value.
 PAPER_TABLE1 = {
@@ -126,16 +127,16 @@ class Stat:
         return stats.format_estimate(self.mean, self.ci, digits)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # compared by identity: a report's cells are distinct groups
 class Cell:
-    """One (contact regime, scenario, model, λ schedule) group of runs."""
+    """One (section key, scenario, model, λ schedule) group of runs."""
 
     scenario: str
     model: str
     schedule: str
     seeds: list[int | None]
     metrics: dict[str, Stat]
-    regime: str = NO_REGIME
+    key: SectionKey  # the regime and protocol of its runs
     rollout_seeds: list[int | None] = dataclasses.field(default_factory=list)  # the runs with rollouts.json
     rollouts: dict[str, Stat] = dataclasses.field(default_factory=dict)  # ROLLOUT_METRICS over those runs
     rollout_trajectories: list[int] = dataclasses.field(default_factory=list)  # test trajectories of each
@@ -153,15 +154,15 @@ def rollout_value(run: Run, key: str) -> float | None:
 
 
 def group(runs: list[Run]) -> list[Cell]:
-    """Runs grouped by regime, scenario, model and λ schedule, with every metric aggregated over seeds.
+    """Runs grouped by section key, scenario, model and λ schedule, with every metric aggregated over seeds.
 
-    Runs of different regimes are never averaged together: their data differ.
+    Runs of different regimes or protocols are never averaged together: their data or training rule differ.
     """
-    groups: dict[tuple[str, str, str, str], list[Run]] = defaultdict(list)
+    groups: dict[tuple[SectionKey, str, str, str], list[Run]] = defaultdict(list)
     for run in runs:
-        groups[(run.regime, run.scenario, run.model, run.schedule)].append(run)
+        groups[(run.key, run.scenario, run.model, run.schedule)].append(run)
     cells = []
-    for (regime, scenario, model, schedule), members in sorted(groups.items()):
+    for (key, scenario, model, schedule), members in sorted(groups.items()):
         members.sort(key=lambda r: (r.seed is None, r.seed))
         metrics = {m: Stat.of([r.results["test"].get(m) for r in members]) for m in METRICS}
         rolled = [r for r in members if r.rollouts is not None]
@@ -172,7 +173,7 @@ def group(runs: list[Run]) -> list[Cell]:
                 schedule,
                 [r.seed for r in members],
                 metrics,
-                regime,
+                key,
                 rollout_seeds=[r.seed for r in rolled],
                 rollouts={k: Stat.of([rollout_value(r, k) for r in rolled]) for k in ROLLOUT_METRICS} if rolled else {},
                 rollout_trajectories=[int(r.rollouts.get("n_trajectories") or 0) for r in rolled],
@@ -184,16 +185,16 @@ def group(runs: list[Run]) -> list[Cell]:
     return cells
 
 
-def paired_ratio(
+def ffnn_over_pgnn(
     runs: list[Run], scenario: str, pgnn_schedule: str | None = None, *, metric: str = "mse"
 ) -> stats.PairedRatio:
     """FFNN / PGNN of a test metric, paired by seed: geometric mean, bootstrap CI and Wilcoxon p.
 
     Pairs are the seeds both models finished in ``scenario`` (give ``runs`` of one contact
-    regime); a seed where either value is missing or not > 0 has no ratio and is left out.
+    regime and protocol); a seed where either value is missing or not > 0 has no ratio and is left out.
     ``pgnn_schedule`` picks one PGNN schedule when a sweep has several; by default the
     paper's (constant λ = 50) when present, else the most common one for the scenario.
-    See :func:`pgnn.reporting.statistics.paired_ratio` for why the mean is geometric.
+    See :func:`pgnn.reporting.statistics.geometric_mean_ratio` for why the mean is geometric.
     """
     ffnn = [r for r in runs if r.scenario == scenario and r.model == "ffnn"]
     pgnn_runs = [r for r in runs if r.scenario == scenario and r.model == "pgnn"]
@@ -211,7 +212,7 @@ def paired_by_seed(numerator: list[Run], denominator: list[Run], *, metric: str)
     top = {r.seed: r.results["test"].get(metric) for r in numerator}
     bottom = {r.seed: r.results["test"].get(metric) for r in denominator}
     seeds = [s for s in sorted(set(top) & set(bottom), key=str) if _positive(top[s]) and _positive(bottom[s])]
-    return stats.paired_ratio([top[s] for s in seeds], [bottom[s] for s in seeds])
+    return stats.geometric_mean_ratio([top[s] for s in seeds], [bottom[s] for s in seeds])
 
 
 def _positive(value: float | None) -> bool:
