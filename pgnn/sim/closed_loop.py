@@ -9,7 +9,7 @@ ignore it). It replaces MuJoCo's forward dynamics and nothing else:
   computed-torque controller (``ComputedTorque``, same gains, same reference) computes τ
   from the model's own state at every simulation step; u, φ, J_c, M⁻¹J_cᵀu and J̇_c q̇ come
   from MuJoCo's kinematics, mass matrix and collision detection at that state, defined exactly
-  as in the dataset (``rollout._record_contact``, ``env.phi.tolerance`` included); the model's
+  as in the dataset (``pgnn.sim.contact``, ``env.phi.tolerance`` included); the model's
   q̈ is integrated at ``env.sim.timestep``.
 - Open loop: from recorded states every ``stride`` samples, the recorded torques are
   applied and the model's q̈ integrated for a few simulation steps; q is compared with
@@ -52,7 +52,8 @@ from pgnn.errors import ConfigError
 from pgnn.sim.circles import Circle, sample_circles
 from pgnn.sim.controller import ComputedTorque
 from pgnn.sim.plane import Plane
-from pgnn.sim.rollout import _ContactScratch, _record_contact, plan_joint_path, step_counts
+from pgnn.sim.contact import ContactScratch, record_contact
+from pgnn.sim.rollout import plan_joint_path, step_counts
 from pgnn.sim.scene import Scene, build_scene
 from pgnn.sim.spline import periodic_cubic_spline
 
@@ -258,7 +259,7 @@ def closed_loop(
         q[r][0], qd[r][0] = ref.q[0], ref.qd[0]
     blow_up: list[int | None] = [None] * r_count
     datas = [mujoco.MjData(model) for _ in references]
-    scratch = _ContactScratch(model)
+    scratch = ContactScratch(model)
     mass = np.zeros((r_count, nv, nv))
 
     for k in range(int(lengths.max(initial=0)) + 1):
@@ -275,7 +276,7 @@ def closed_loop(
             for r in stepping:
                 data, ref = datas[r], references[r]
                 tau[r][k], _ = controller(model, data, ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])
-                _record_contact(scene, data, features, r, scratch, tolerance)
+                record_contact(scene, data, features, r, scratch, tolerance)
                 mujoco.mj_fullM(model, data, mass[r])
         rows = np.array(stepping)
         states = (np.stack([q[r][k] for r in stepping]), np.stack([qd[r][k] for r in stepping]))
@@ -337,7 +338,7 @@ def open_loop_error(
     damping = _implicit_damping(model)
     tolerance = float(env_cfg.phi.tolerance)
     data = mujoco.MjData(model)
-    scratch = _ContactScratch(model)
+    scratch = ContactScratch(model)
     b_count, nv = len(starts), model.nv
     q, qd = reference.q[starts].copy(), reference.qd[starts].copy()
     mass = np.zeros((b_count, nv, nv))
@@ -348,7 +349,7 @@ def open_loop_error(
         with _huge_values_allowed():
             for b in np.flatnonzero(alive):
                 _kinematics(model, data, q[b], qd[b])
-                _record_contact(scene, data, features, b, scratch, tolerance)
+                record_contact(scene, data, features, b, scratch, tolerance)
                 mujoco.mj_fullM(model, data, mass[b])
         qdd = np.full((b_count, nv), np.nan)
         if alive.any():
@@ -603,7 +604,7 @@ def _kinematics(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, qd: n
 
 
 def _features(rows: int, nv: int) -> dict[str, np.ndarray]:
-    """Zeroed buffers that ``_record_contact`` fills row by row (it writes only what is in contact)."""
+    """Zeroed buffers that ``record_contact`` fills row by row (it writes only what is in contact)."""
     return {
         "tip_pos": np.zeros((rows, 3)),
         "u": np.zeros((rows, 3)),

@@ -22,6 +22,11 @@ class ComputedTorque:
     kd: float
     torque_limits: np.ndarray
 
+    @classmethod
+    def from_config(cls, controller_cfg, *, torque_limits: np.ndarray) -> ComputedTorque:
+        """The controller of ``env.controller`` (``kp``, ``kd``) for a scene's ``torque_limits``."""
+        return cls(kp=float(controller_cfg.kp), kd=float(controller_cfg.kd), torque_limits=torque_limits)
+
     def __call__(
         self,
         model: mujoco.MjModel,

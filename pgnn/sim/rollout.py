@@ -11,11 +11,8 @@ when recording starts at t = 0). The start pose is the reference at t = -settle_
 onto the surface where the reference lies under it; the transient of that start (the
 controller pressing the lifted tip onto the plane) dies out before anything is recorded.
 
-Contact flag: phi = 1 while MuJoCo has a tip-plane contact, or, with
-``env.phi.tolerance`` > 0, while the tip is within that distance of the surface
-(``mj_geomDistance``, which only reads the state: the physics does not change). Such a
-near-contact sample gets the normal, Jacobian and J̇q̇ of the point midway between the
-tip and the surface, as a MuJoCo contact would.
+The contact quantities (phi, u, J_c, J̇_c q̇, M⁻¹J_cᵀu, with ``env.phi.tolerance``) are
+``pgnn.sim.contact``'s, the same the closed-loop harness gives a model.
 """
 
 from __future__ import annotations
@@ -25,6 +22,7 @@ import numpy as np
 
 from pgnn.errors import ConfigError, IKError
 from pgnn.sim.circles import Circle, desired_tip_path
+from pgnn.sim.contact import ContactScratch, record_contact
 from pgnn.sim.controller import ComputedTorque
 from pgnn.sim.ik import IKSettings, solve_path, tip_pose
 from pgnn.sim.observation import Observation, measure
@@ -176,18 +174,33 @@ def rollout(
             RMS tip tracking error (mm) in free motion and in contact, and the RMS error of
             the observed qdd against the label (0 for an exact observation).
     """
+    steps = simulation_steps(env_cfg)
+    times = steps * scene.model.opt.timestep
+    reference = periodic_cubic_spline(q_waypoints, period=float(env_cfg.period_s), times=times)
+    out, saturated, q_stream, rows = _simulate(scene, env_cfg, steps, times, reference=reference, q_start=q_start)
+    out["traj"][:] = circle.index
+    out["tip_dist"][:] = scene.plane.signed_distance(out["tip_pos"])
+    _observe(scene, env_cfg, circle, out, q_stream=q_stream, rows=rows)
+    return out, _stats(scene, out, saturated, reference[0][rows])
+
+
+_NOISE_STREAM = 1  # seeds a trajectory's measurement noise apart from its circle (both derive from env.seed)
+
+
+def _simulate(scene: Scene, env_cfg, steps: np.ndarray, times: np.ndarray, *, reference: tuple, q_start: np.ndarray):
+    """Step MuJoCo under the controller along ``reference`` (q, qd, qdd at ``steps``), recording the circle's samples.
+
+    Returns:
+        The samples (``SAMPLE_FIELDS``; the measured fields and ``traj``, ``tip_dist`` not yet
+        filled), whether each sample's torque was clipped, q at every step, and the step index of
+        each sample.
+    """
     model = scene.model
-    period = float(env_cfg.period_s)
-    substeps, n_samples = step_counts(env_cfg.sim, period)
-    observation = Observation.from_config(env_cfg.observation)
+    substeps, n_samples = step_counts(env_cfg.sim, float(env_cfg.period_s))
     tolerance = float(env_cfg.phi.tolerance)
     recorded_steps = n_samples * substeps
-    steps = simulation_steps(env_cfg)
-    times = steps * model.opt.timestep
-    q_ref, qd_ref, qdd_ref = periodic_cubic_spline(q_waypoints, period=period, times=times)
-    controller = ComputedTorque(
-        kp=float(env_cfg.controller.kp), kd=float(env_cfg.controller.kd), torque_limits=scene.torque_limits
-    )
+    q_ref, qd_ref, qdd_ref = reference
+    controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
 
     data = mujoco.MjData(model)
     data.qpos[:] = q_start
@@ -198,7 +211,7 @@ def rollout(
     saturated = np.zeros(n_samples, dtype=bool)
     q_stream = np.empty((len(steps), model.nq))
     rows = np.empty(n_samples, dtype=int)
-    scratch = _ContactScratch(model)
+    scratch = ContactScratch(model)
 
     for k, step in enumerate(steps):
         mujoco.mj_step1(model, data)
@@ -214,68 +227,26 @@ def rollout(
             out["tau_true"][j] = tau
             out["t"][j] = times[k]
             saturated[j] = clipped
-            _record_contact(scene, data, out, j, scratch, tolerance)
+            record_contact(scene, data, out, j, scratch, tolerance)
         mujoco.mj_step2(model, data)
         if record:
             out["qdd_true"][j] = data.qacc  # forward dynamics at the recorded (q, qd, tau)
-    out["traj"][:] = circle.index
-    out["tip_dist"][:] = scene.plane.signed_distance(out["tip_pos"])
+    return out, saturated, q_stream, rows
+
+
+def _observe(scene: Scene, env_cfg, circle: Circle, out: dict, *, q_stream: np.ndarray, rows: np.ndarray) -> None:
+    """Fill the fields the models see (q, qd, tau, qdd): measured from the stream, or the true ones."""
+    observation = Observation.from_config(env_cfg.observation)
     if observation.measured:
         rng = np.random.default_rng([int(env_cfg.seed), circle.index, _NOISE_STREAM])
         measured = measure(
-            observation, q_stream=q_stream, tau=out["tau_true"], rows=rows, timestep=model.opt.timestep, rng=rng
+            observation, q_stream=q_stream, tau=out["tau_true"], rows=rows, timestep=scene.model.opt.timestep, rng=rng
         )
         for key in TRUE_FIELDS:
             out[key] = measured[key]
     else:
         for key, true in TRUE_FIELDS.items():
             out[key] = out[true].copy()
-    return out, _stats(scene, out, saturated, q_ref[rows])
-
-
-_NOISE_STREAM = 1  # seeds a trajectory's measurement noise apart from its circle (both derive from env.seed)
-
-
-class _ContactScratch:
-    """Buffers reused at every recorded sample."""
-
-    def __init__(self, model: mujoco.MjModel) -> None:
-        self.jacp = np.zeros((3, model.nv))
-        self.jdot = np.zeros((3, model.nv))
-        self.fromto = np.zeros(6)
-        self.minv_a = np.zeros((1, model.nv))
-
-
-def _record_contact(scene: Scene, data: mujoco.MjData, out: dict, j: int, scratch: _ContactScratch, tolerance: float):
-    model = scene.model
-    out["tip_pos"][j] = data.site_xpos[scene.tip_site]
-    point = None
-    # by index: ending an iteration over data.contact raises inside the bindings, ~65 us per call without contact
-    for i in range(data.ncon):
-        c = data.contact[i]
-        pair = {int(c.geom[0]), int(c.geom[1])}
-        if pair != {scene.tip_geom, scene.plane_geom}:
-            continue
-        normal = c.frame[:3]  # MuJoCo: points from geom[0] to geom[1]
-        out["u"][j] = normal if c.geom[0] == scene.plane_geom else -normal
-        point = c.pos.copy()
-        break
-    if point is None and tolerance > 0:
-        distance = mujoco.mj_geomDistance(model, data, scene.plane_geom, scene.tip_geom, tolerance, scratch.fromto)
-        if distance < tolerance:  # near contact: the point MuJoCo would use, midway between the surfaces
-            out["u"][j] = scene.plane.normal
-            point = 0.5 * (scratch.fromto[:3] + scratch.fromto[3:])
-    if point is None:
-        return
-    out["phi"][j] = 1.0
-    mujoco.mj_jac(model, data, scratch.jacp, None, point, scene.cone_body)
-    mujoco.mj_jacDot(model, data, scratch.jdot, None, point, scene.cone_body)
-    out["jc"][j] = scratch.jacp
-    out["jdot_qd"][j] = scratch.jdot @ data.qvel
-    # M(q)⁻¹ J_cᵀ u, the direction of the mass-metric projection (Gauss's principle), from MuJoCo's
-    # factorisation of M at this state (computed by mj_fwdPosition, part of mj_step1)
-    mujoco.mj_solveM(model, data, scratch.minv_a, (scratch.jacp.T @ out["u"][j])[None, :])
-    out["minv_a"][j] = scratch.minv_a[0]
 
 
 def _stats(scene: Scene, out: dict, saturated: np.ndarray, q_ref: np.ndarray) -> dict[str, float]:
