@@ -36,14 +36,9 @@ from pgnn.modules.baselines import baseline_predictor
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.reporting.collect import RESULTS_FILE, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION, Run
 from pgnn.sim import build_scene
-from pgnn.sim.closed_loop import (
-    DIVERGENCE_THRESHOLD,
-    MEAN_KEYS,
-    OPEN_LOOP_HORIZONS,
-    OPEN_LOOP_STRIDE,
-    Predict,
-    evaluate_model,
-)
+from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict
+from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
 from pgnn.train import build_datamodule
 
 HYDRA_CONFIG = pathlib.Path(".hydra") / "config.yaml"

@@ -20,16 +20,11 @@ from conftest import compose_generate
 
 from pgnn.errors import ConfigError
 from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles
-from pgnn.sim.closed_loop import (
-    closed_loop,
-    evaluate_model,
-    height_trace,
-    mujoco_predictor,
-    penetration,
-    reference_trajectory,
-    time_to_divergence,
-)
+from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.harness import closed_loop, mujoco_predictor
 from pgnn.sim.plane import Plane
+from pgnn.sim.reference import reference_trajectory
+from pgnn.sim.scores import height_trace, penetration, time_to_divergence
 
 N_TRAJ = 2
 

@@ -30,7 +30,7 @@ from torch import Tensor
 from pgnn.errors import ConfigError
 from pgnn.modules.member_group import score_predictions
 from pgnn.sim import build_scene, rigid_body_qdd
-from pgnn.sim.closed_loop import Predict
+from pgnn.sim.harness import Predict
 
 BASELINES = ("constant", "linear", "rigid_body")
 LINEAR_RCOND = 1e-6  # relative singular-value cut-off of the least-squares fit (see the module docstring)

@@ -6,7 +6,8 @@ is internal to the simulation.
 """
 
 from pgnn.sim.circles import Circle, sample_circles
-from pgnn.sim.closed_loop import Predict, evaluate_model, mujoco_predictor
+from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.harness import Predict, mujoco_predictor
 from pgnn.sim.observation import KINDS as OBSERVATION_KINDS
 from pgnn.sim.observation import Observation
 from pgnn.sim.preview import render_preview
