@@ -17,8 +17,9 @@ from hydra.core.utils import setup_globals
 from omegaconf import OmegaConf
 from test_train import TINY_ENV
 
-from hydra_plugins.pgnn_ensemble_launcher import ensemble_launcher
-from hydra_plugins.pgnn_ensemble_launcher.ensemble_launcher import MANIFEST_FILE
+from hydra_plugins.pgnn_ensemble_launcher._grouping import Job, heaviest_first, make_groups
+from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE
+from hydra_plugins.pgnn_ensemble_launcher._worker import standalone_config
 from pgnn import report
 from pgnn.reporting.collect import collect
 
@@ -172,8 +173,8 @@ def test_a_bad_launcher_setting_is_one_error_line_before_any_directory_is_made(t
 
 
 def test_a_group_larger_than_max_members_is_split_into_near_equal_groups_in_sweep_order():
-    jobs = [ensemble_launcher._Job(n, None, None, ("a" if n != 3 else "b", ""), None, None) for n in range(8)]
-    groups = ensemble_launcher._make_groups(jobs, max_members=3)
+    jobs = [Job(n, None, None, ("a" if n != 3 else "b", ""), None, None) for n in range(8)]
+    groups = make_groups(jobs, max_members=3)
     assert [[job.num for job in g.jobs] for g in groups] == [[0, 1, 2], [4, 5], [6, 7], [3]]
     assert [g.number for g in groups] == [0, 1, 2, 3]
 
@@ -190,7 +191,7 @@ def test_each_job_config_is_resolvable_alone_and_keeps_its_plain_interpolations(
     hydra_cfg = OmegaConf.create({"runtime": {"output_dir": "/sweep/job7"}, "job": {"num": 7}})
     try:
         HydraConfig.instance().cfg = OmegaConf.create({"hydra": hydra_cfg})
-        pinned = ensemble_launcher._standalone(cfg)
+        pinned = standalone_config(cfg)
     finally:
         HydraConfig.instance().cfg = None
     plain = OmegaConf.to_container(pinned, resolve=False)
@@ -222,10 +223,8 @@ def test_group_workers_stop_training_when_the_launcher_is_killed(tmp_path, data_
 def test_groups_start_heaviest_first():
     # Table 1's shape: 'all' trains on 3 envs (3x the samples of flat or incline)
     key = {n: ("flat" if n < 6 else "all" if n < 12 else "incline", "") for n in range(18)}
-    jobs = [ensemble_launcher._Job(n, None, None, key[n], None, None) for n in range(18)]
+    jobs = [Job(n, None, None, key[n], None, None) for n in range(18)]
     work = {"all": 3.0, "flat": 1.0, "incline": 1.0}
-    groups = ensemble_launcher._heaviest_first(
-        ensemble_launcher._make_groups(jobs, max_members=128), lambda g: work[g.jobs[0].group_key[0]]
-    )
+    groups = heaviest_first(make_groups(jobs, max_members=128), lambda g: work[g.jobs[0].group_key[0]])
     assert [[job.num for job in g.jobs] for g in groups] == [list(range(6, 12)), list(range(6)), list(range(12, 18))]
     assert [g.number for g in groups] == [0, 1, 2]
