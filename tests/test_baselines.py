@@ -9,7 +9,7 @@ from hydra import compose, initialize
 import pgnn.modules.baselines as baselines
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.errors import ConfigError
-from pgnn.modules.member_group import score_predictions
+from pgnn.modules.scoring import score_predictions, score_test_outputs
 from pgnn.sim import build_scene, rigid_body_qdd
 
 # Train on the flat plane (always in contact), test on the 45 degree plane (mostly free motion):
@@ -131,7 +131,7 @@ def test_baselines_are_scored_as_networks_are_in_each_test_envs_scene(dm, monkey
     monkeypatch.setattr(baselines, "build_scene", lambda cfg: built.append(cfg.name) or real(cfg))
     out = baselines.baseline_test_outputs("rigid_body", dm)
     assert built == ["incline_horizontal"]
-    metrics = baselines.score_test_outputs(out)
+    metrics = score_test_outputs(out)
     assert set(metrics) == {*score_predictions(out, second_order=False), "per_env"}
     assert list(metrics["per_env"]) == [dm.env_names.index("incline_horizontal")]
     assert metrics["per_env"][1]["nmse"] == metrics["nmse"] and metrics["n_samples"] == 1000  # every trajectory

@@ -18,7 +18,7 @@
   contact force's effect elsewhere.
 
 Every baseline's test output has the networks' layout (``MemberGroup.on_test_epoch_end``) and is
-scored by the same ``score_predictions``, over the whole test set and per environment.
+scored by the same ``pgnn.modules.scoring.score_test_outputs``, over the whole test set and per environment.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from pgnn.errors import ConfigError
-from pgnn.modules.member_group import score_predictions
+from pgnn.modules.scoring import score_test_outputs
 from pgnn.sim import build_scene, rigid_body_qdd
 from pgnn.sim.harness import Predict
 
@@ -167,16 +167,6 @@ def baseline_test_outputs(name: str, datamodule) -> dict[str, Tensor]:
         "qdd_pred": qdd_pred.to(torch.float32),
         "qdd_true": shared["y"] * norm.y_std.cpu() + norm.y_mean.cpu(),  # = denormalise_y, on the CPU
     }
-
-
-def score_test_outputs(out: dict[str, Tensor], *, second_order: bool = False) -> dict:
-    """``score_predictions`` over the whole test set, plus ``per_env`` keyed by environment index."""
-    metrics = score_predictions(out, second_order=second_order)
-    metrics["per_env"] = {
-        int(env): score_predictions({k: v[out["env"] == env] for k, v in out.items()}, second_order=second_order)
-        for env in out["env"].unique().tolist()
-    }
-    return metrics
 
 
 def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False) -> dict:

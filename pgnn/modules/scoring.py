@@ -1,0 +1,97 @@
+"""How predictions are scored: test metrics (the same for networks and baselines; all of a test set and per
+environment) and the members' validation metrics."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from pgnn.modules import losses
+
+
+def score_test_outputs(out: dict[str, Tensor], *, second_order: bool = False) -> dict:
+    """``score_predictions`` over the whole test set, plus ``per_env`` keyed by environment index.
+
+    Args:
+        out: What ``score_predictions`` takes, plus ``env`` (N,): each sample's environment index.
+        second_order: Whether violations include ``uᵀ J̇_c q̇`` (as the model's constraint does).
+    """
+    metrics = score_predictions(out, second_order=second_order)
+    metrics["per_env"] = {
+        int(env): score_predictions({k: v[out["env"] == env] for k, v in out.items()}, second_order=second_order)
+        for env in out["env"].unique().tolist()
+    }
+    return metrics
+
+
+def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
+    """Test metrics of one model on a test set (all of it, or one environment's part).
+
+    Args:
+        out: ``pred``/``y`` (N, n) standardised, ``qdd_pred``/``qdd_true`` (N, n) rad/s², ``phi``, ``u``,
+            ``jc``, ``jdot_qd``, ``traj`` of each sample.
+        second_order: Whether violations include ``uᵀ J̇_c q̇`` (as the model's constraint does).
+
+    Returns:
+        ``mse`` (the paper's metric: standardised with the training statistics, mean over test
+        trajectories of each trajectory's mean), its pooled, contact and free parts and per joint;
+        ``mse_phys`` (rad²/s⁴, mean over joints, pooled) and per joint; ``nmse`` (each joint's
+        physical MSE divided by the variance of these test targets, averaged over joints: a
+        constant predictor at the test mean scores 1); violation rates of the prediction and of
+        the true q̈; counts.
+    """
+    err = ((out["pred"] - out["y"]) ** 2).double()  # (N, n) standardised units
+    per_sample = err.mean(1)
+    trajs = out["traj"].unique()
+    per_traj = torch.stack([per_sample[out["traj"] == tr].mean() for tr in trajs])
+    contact = out["phi"] > 0.5
+    err_phys = ((out["qdd_pred"].double() - out["qdd_true"].double()) ** 2).mean(0)  # (n,)
+    variance = out["qdd_true"].double().var(0, unbiased=False)  # (n,) of these test targets
+
+    def masked(mask: Tensor) -> float:
+        return float(per_sample[mask].mean()) if bool(mask.any()) else math.nan
+
+    def violations(qdd: Tensor) -> tuple[float, float]:
+        jdot = out["jdot_qd"] if second_order else None
+        s = losses.contact_acceleration(qdd=qdd, u=out["u"], jc=out["jc"], jdot_qd=jdot)
+        n_c, n_v, relu_sum = losses.violation_sums(s.double(), phi=out["phi"]).tolist()
+        return (n_v / n_c, relu_sum / n_c) if n_c else (math.nan, math.nan)
+
+    rate, mean = violations(out["qdd_pred"])
+    rate_true, mean_true = violations(out["qdd_true"])
+    nmse_per_joint = torch.where(variance > 0, err_phys / variance, torch.full_like(err_phys, math.nan))
+    return {
+        "nmse": float(nmse_per_joint.mean()),
+        "nmse_per_joint": [float(v) for v in nmse_per_joint],
+        "mse_phys": float(err_phys.mean()),
+        "mse_phys_per_joint": [float(v) for v in err_phys],
+        "mse": float(per_traj.mean()),
+        "mse_pooled": float(per_sample.mean()),
+        "mse_contact": masked(contact),
+        "mse_free": masked(~contact),
+        "mse_per_joint": [float(v) for v in err.mean(0)],
+        "violation_rate": rate,
+        "violation_mean": mean,
+        "violation_rate_true": rate_true,
+        "violation_mean_true": mean_true,
+        "n_samples": int(per_sample.numel()),
+        "n_trajectories": int(trajs.numel()),
+        "n_contact": int(contact.sum()),
+    }
+
+
+def validation_metrics(sums: dict[str, Tensor]) -> list[dict[str, float]]:
+    """Each member's ``val/mse``, ``val/l_imp`` and ``val/violation_rate`` from its sums over the validation set.
+
+    Args:
+        sums: ``sq`` (K,) summed squared standardised errors, ``count`` () the entries summed per
+            member, ``viol`` (K, 3) ``losses.violation_sums`` (contact samples, violating ones, summed violation).
+    """
+    n_contact, n_violating, relu_sum = sums["viol"].unbind(-1)
+    denom = n_contact.clamp(min=1)
+    mse = (sums["sq"] / sums["count"]).tolist()
+    l_imp = (relu_sum / denom).tolist()
+    rate = (n_violating / denom).tolist()
+    return [{"val/mse": m, "val/l_imp": i, "val/violation_rate": r} for m, i, r in zip(mse, l_imp, rate, strict=True)]
