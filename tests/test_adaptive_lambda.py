@@ -8,10 +8,11 @@ import pytest
 import torch
 from test_train import make_cfg as train_cfg
 
-import pgnn.train as train_mod
-from pgnn.callbacks.lambda_schedule import Annealing, ReLoBRaLo
+from pgnn import training
 from pgnn.modules.checkpoint import read_checkpoint
-from pgnn.modules.member_step import Variants, gradient_probe
+from pgnn.modules.gradient_probe import gradient_probe
+from pgnn.modules.lambda_rules import Annealing, ReLoBRaLo
+from pgnn.modules.member_step import Variants
 
 
 def test_annealing_on_a_two_parameter_network_by_hand():
@@ -86,7 +87,7 @@ def make_cfg(out, data_dir, *overrides):
 
 
 def run(out, data_dir, *overrides):
-    return train_mod.train(make_cfg(out, data_dir, *overrides))
+    return training.train(make_cfg(out, data_dir, *overrides))
 
 
 @pytest.mark.parametrize("schedule", ADAPTIVE, ids=["annealing", "relobralo"])
@@ -95,7 +96,7 @@ def test_an_adaptive_member_trains_as_alone_resumes_and_logs_lambda(tmp_path, da
         make_cfg(tmp_path / "adaptive", data_dir, *schedule, "trainer.max_epochs=3"),
         make_cfg(tmp_path / "constant", data_dir, "seed=1", "trainer.max_epochs=3"),
     ]
-    together, constant = train_mod.train_members(cfgs)
+    together, constant = training.train_group(cfgs)
     alone, objects = run(tmp_path / "alone", data_dir, *schedule, "trainer.max_epochs=3")
     assert together["test"]["mse"] == pytest.approx(alone["test"]["mse"], rel=1e-6)
     lam = objects["module"].lambdas()[0]

@@ -27,12 +27,13 @@ import torch
 from conftest import REPO
 from test_train import TINY_ENV, make_cfg, run
 
-import pgnn.train as train_mod
+from pgnn import training
 from pgnn.data.datamodule import TensorBatches
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
-from pgnn.modules.member_group import AdamSettings, MemberGroup, MemberSpec
+from pgnn.modules.member_group import MemberGroup
+from pgnn.modules.member_settings import AdamSettings, MemberSpec
 from pgnn.modules.member_step import MemberStep
 from pgnn.modules.networks import MLP
 
@@ -213,7 +214,7 @@ def test_members_start_from_their_single_runs_weights(tmp_path, data_dir):
         make_cfg(tmp_path / f"m{i}", data_dir, *m, "trainer.max_epochs=1", "model.optimizer.lr=0")
         for i, m in enumerate(MEMBERS)
     ]
-    results = train_mod.train_members(cfgs)
+    results = training.train_group(cfgs)
     for (seed, *_), res in zip(MEMBERS, results, strict=True):
         torch.manual_seed(int(seed.split("=")[1]))  # what the single run's seeding gives MLP()
         expected = MLP().state_dict()
@@ -232,7 +233,7 @@ def test_members_of_a_group_end_as_their_runs_alone(tmp_path, data_dir):
     seeing another's batches or weights differs in the first digit.
     """
     cfgs = [make_cfg(tmp_path / f"member{i}", data_dir, *m) for i, m in enumerate(MEMBERS)]
-    together = train_mod.train_members(cfgs)
+    together = training.train_group(cfgs)
     for i, m in enumerate(MEMBERS):
         alone, _ = run(tmp_path / f"alone{i}", data_dir, *m)
         assert together[i]["group"]["members"] == 3 and alone["group"]["members"] == 1
@@ -244,7 +245,7 @@ def test_a_failing_member_fails_alone(tmp_path, data_dir, monkeypatch):
     # L_IMP made NaN: the PGNN member's loss is not finite from its first step; the FFNN member never computes it
     monkeypatch.setattr(losses, "contact_penalty", lambda s, *, phi, penalty: (s * float("nan")).sum(-1))
     cfgs = [make_cfg(tmp_path / "ffnn", data_dir, "model=ffnn"), make_cfg(tmp_path / "pgnn", data_dir, "model=pgnn")]
-    ok, bad = train_mod.train_members(cfgs)
+    ok, bad = training.train_group(cfgs)
     assert isinstance(bad, NonFiniteLossError) and "epoch 0, step 0" in str(bad)
     assert not (tmp_path / "pgnn" / "results.json").exists()
     monkeypatch.undo()

@@ -25,8 +25,8 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value
 
-from pgnn.callbacks.lambda_schedule import ReLoBRaLo
 from pgnn.modules import losses
+from pgnn.modules.lambda_rules import ReLoBRaLo
 from pgnn.modules.stacked import stacked_forward
 
 # Graphs kept per process: one per group shape (members, the compacted sizes once some stop,
@@ -113,42 +113,6 @@ def project(
         qdd=qdd, u=batch["u"], jc=batch["jc"], phi=batch["phi"], direction=direction, jdot_qd=jdot
     )
     return torch.where(members["projected"].view(-1, 1, 1), (projected - y_mean) / y_std, pred)
-
-
-def gradient_probe(
-    params: list[Tensor],
-    batch: dict[str, Tensor],
-    members: dict[str, Tensor],
-    y_mean: Tensor,
-    y_std: Tensor,
-    variants: Variants,
-) -> dict[str, Tensor]:
-    """∇θ L_MSE and ∇θ L_IMP of each member on its minibatch, without a step: ``(K,)`` each of
-
-    ``grad_max_mse`` (max over the member's weights of |∇L_MSE|), ``grad_mean_imp`` (mean of
-    |∇L_IMP|; 0 where L_IMP is inactive on the batch) and ``cosine`` (between the two gradients,
-    the gradient conflict adaptive weighting is about). Run every ``DIAGNOSTIC_EVERY`` steps
-    (two backward passes), uncompiled.
-    """
-
-    def term(name: str):
-        def f(ps: list[Tensor]) -> Tensor:
-            return loss_terms(stacked_forward(ps, batch["x"]), batch, members, y_mean, y_std, variants)[name].sum()
-
-        return f
-
-    with torch.enable_grad():
-        g_mse = torch.func.grad(term("mse"))(params)
-        g_imp = torch.func.grad(term("l_imp"))(params)
-    k = params[0].shape[0]
-    count = sum(g[0].numel() for g in g_mse)
-    grad_max = torch.stack([g.abs().reshape(k, -1).amax(1) for g in g_mse]).amax(0)
-    grad_mean = torch.stack([g.abs().reshape(k, -1).sum(1) for g in g_imp]).sum(0) / count
-    dot = torch.stack([(a * b).reshape(k, -1).sum(1) for a, b in zip(g_mse, g_imp, strict=True)]).sum(0)
-    norm_mse = torch.stack([(a * a).reshape(k, -1).sum(1) for a in g_mse]).sum(0).sqrt()
-    norm_imp = torch.stack([(b * b).reshape(k, -1).sum(1) for b in g_imp]).sum(0).sqrt()
-    cosine = dot / (norm_mse * norm_imp).clamp(min=torch.finfo(dot.dtype).tiny)
-    return {"grad_max_mse": grad_max.detach(), "grad_mean_imp": grad_mean.detach(), "cosine": cosine.detach()}
 
 
 def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None:

@@ -1,0 +1,152 @@
+"""What each member of a group trains with: its ``MemberSpec``, the group's ``AdamSettings``, and the
+members' settings as tensors (``MemberSettings``), built once from the specs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from pgnn.modules import losses
+from pgnn.modules.gradient_probe import DIAGNOSTIC_EVERY
+from pgnn.modules.member_step import Variants
+
+PROJECTIONS = (None, "mass", "euclidean")
+ADAPTIVE_KINDS = (None, "annealing", "relobralo")
+
+# Adam's settings the member step implements; any other value is a different update rule.
+ADAM_FIXED = {"weight_decay": 0, "amsgrad": False, "maximize": False, "differentiable": False}
+
+
+@dataclass(frozen=True)
+class MemberSpec:
+    """What one member trains with beyond what the group shares.
+
+    Attributes:
+        use_penalty: PGNN (L_IMP in the loss) or FFNN (never computes it).
+        penalty: ``"hinge"`` or ``"squared_hinge"``.
+        second_order: Include ``uᵀ J̇_c q̇`` in the constraint.
+        projection: Project the prediction onto the constraint in the forward pass: ``"mass"``
+            (the mass-matrix metric, Gauss's principle), ``"euclidean"``, or None (no projection).
+        projection_warm_start: Epochs trained without the projection first (HardNet's warm start).
+        adaptive: An adaptive λ (``pgnn.modules.lambda_rules.Annealing`` or ``ReLoBRaLo``):
+            ``{"kind": ..., "start", "alpha", ...}``; None: λ follows the member's schedule.
+        seed: The member's seed (its ReLoBRaLo lookback draws are seeded from it).
+        hparams: The member's ``hyper_parameters`` in its checkpoints (see ``DynamicsModule``).
+    """
+
+    use_penalty: bool
+    penalty: str = "hinge"
+    second_order: bool = False
+    projection: str | None = None
+    projection_warm_start: int = 0
+    adaptive: dict | None = None  # {"kind": "annealing" | "relobralo", its settings}: an adaptive λ
+    seed: int = 0  # the member's seed (ReLoBRaLo's lookback draws)
+    hparams: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AdamSettings:
+    """``torch.optim.Adam``'s lr, betas and eps (the group's optimiser)."""
+
+    lr: float = 1e-3
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+
+    def param_group(self) -> dict:
+        """A ``torch.optim.Adam`` param group of these settings (for the members' checkpoints)."""
+        return {
+            "lr": self.lr,
+            "betas": self.betas,
+            "eps": self.eps,
+            "weight_decay": 0,
+            "amsgrad": False,
+            "maximize": False,
+            "foreach": None,
+            "capturable": False,
+            "differentiable": False,
+            "fused": None,
+        }
+
+
+def _check(specs: Sequence[MemberSpec]) -> list[str | None]:
+    """Each member's adaptive kind (None: none, or no penalty); ValueError naming a bad penalty, projection or kind."""
+    for spec in specs:
+        if spec.penalty not in losses.PENALTIES:
+            raise ValueError(f"penalty = {spec.penalty!r} is not one of {losses.PENALTIES}")
+    for spec in specs:
+        if spec.projection not in PROJECTIONS:
+            raise ValueError(f"projection = {spec.projection!r} is not one of {PROJECTIONS}")
+    kinds = [(s.adaptive or {}).get("kind") if s.use_penalty else None for s in specs]
+    for kind in kinds:
+        if kind not in ADAPTIVE_KINDS:
+            raise ValueError(f"adaptive kind {kind!r} is not annealing or relobralo")
+    return kinds
+
+
+class MemberSettings(nn.Module):
+    """The members' settings, one entry per member, as the member step reads them; fixed for the group's life.
+
+    The tensors are buffers, so they follow the group to its device, and not persistent: settings
+    come from the configs, not from checkpoints (a checkpoint's ``state_dict`` does not hold them).
+
+    Args:
+        specs: Each member's spec.
+
+    Raises:
+        ValueError: a spec's penalty, projection or adaptive kind is not one of those allowed.
+    """
+
+    use_penalty: Tensor  # (K,) bool: the member's loss has L_IMP
+    squared_hinge: Tensor  # (K,) bool: its penalty is the squared hinge
+    second_order: Tensor  # (K,) bool: its constraint includes uᵀ J̇_c q̇
+    projects: Tensor  # (K,) bool: it projects its prediction (after its warm start)
+    euclidean: Tensor  # (K,) bool: in the Euclidean metric (else the mass matrix's)
+    annealing: Tensor  # (K,) bool: its λ is adaptive, by learning-rate annealing
+    relobralo: Tensor  # (K,) bool: its λ is adaptive, by ReLoBRaLo
+    adaptive_alpha: Tensor  # (K,) float: the adaptive rule's α (0 where none)
+    relobralo_temperature: Tensor  # (K,) float: ReLoBRaLo's T (1 where none)
+    lambda_start: Tensor  # (K,) float: the adaptive λ's start (0 where none)
+
+    def __init__(self, specs: Sequence[MemberSpec]) -> None:
+        super().__init__()
+        kinds = _check(specs)
+        adaptive = [s.adaptive or {} for s in specs]
+        squared = [s.penalty == "squared_hinge" for s in specs]
+        projects = [s.projection is not None for s in specs]
+        flags = {
+            "use_penalty": [s.use_penalty for s in specs],
+            "squared_hinge": squared,
+            "second_order": [s.second_order for s in specs],
+            "projects": projects,
+            "euclidean": [s.projection == "euclidean" for s in specs],
+            "annealing": [k == "annealing" for k in kinds],
+            "relobralo": [k == "relobralo" for k in kinds],
+            "adaptive_alpha": [float(a.get("alpha", 0.0)) for a in adaptive],
+            "relobralo_temperature": [float(a.get("temperature", 1.0)) for a in adaptive],
+            "lambda_start": [float(a.get("start", 0.0)) for a in adaptive],
+        }
+        for name, values in flags.items():
+            self.register_buffer(name, torch.tensor(values), persistent=False)
+        self.warm_starts = [s.projection_warm_start for s in specs]  # epochs before a member projects
+        # optimiser steps between an annealing member's λ updates (0: not annealing)
+        self.anneal_every = [
+            int(a.get("update_every", 0)) if k == "annealing" else 0 for a, k in zip(adaptive, kinds, strict=True)
+        ]
+        self.expected_rho = [float(a.get("expected_rho", 1.0)) for a in adaptive]  # ReLoBRaLo's E[ρ]
+        self.probe_every = min([e for e in self.anneal_every if e > 0] or [DIAGNOSTIC_EVERY])
+        self.variants = Variants(
+            relobralo=any(k == "relobralo" for k in kinds),
+            penalty=any(s.use_penalty for s in specs),
+            squared_hinge=any(s.use_penalty and q for s, q in zip(specs, squared, strict=True)),
+            second_order=any(s.second_order and (s.use_penalty or s.projection) for s in specs),
+            projection=any(projects),
+        )
+
+    def projected_at(self, epoch: int) -> Tensor:
+        """(K,) bool: the members that project their predictions in ``epoch`` (past their warm start)."""
+        warm = torch.tensor([epoch >= w for w in self.warm_starts])
+        return self.projects & warm.to(self.projects.device)
