@@ -7,7 +7,7 @@ the same rules: an epoch improves when the monitored value is below (``mode: max
 best by more than ``min_delta``; a member stops once ``patience`` epochs in a row have not
 improved. A member whose training loss or monitored value is not finite fails: it stops, and its
 run ends with ``NonFiniteLossError`` while the others go on. A stopped or failed member's
-weights no longer change (``MemberGroup.active``); the group ends when no member is left.
+weights no longer change (``MemberGroup.stop_members``); the group ends when no member is left.
 
 Checkpoints are written in ``DynamicsModule``'s format into each member's own directory:
 ``<filename>.ckpt`` (the best epoch's weights; replaced when it improves) and ``last.ckpt`` every
@@ -26,7 +26,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import lightning.pytorch as L
-import torch
 
 from pgnn.modules.checkpoint import member_checkpoint, write_checkpoint
 
@@ -121,18 +120,16 @@ class Members(L.Callback):
 
     def on_train_start(self, trainer: L.Trainer, pl_module) -> None:
         # after a resume the records say who has stopped: they stay as they are
-        active = torch.tensor([not r.finished for r in self.records], device=pl_module.active.device)
-        pl_module.active.copy_(active)
-        if not bool(active.any()):
+        pl_module.stop_members(self._finished())
+        if len(self._finished()) == len(self.records):
             trainer.should_stop = True
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module) -> None:
         epoch = trainer.current_epoch
         train_metrics, bad_steps = pl_module.take_train_metrics()
-        active = pl_module.active.tolist()
         improved_checkpoint = []
         for k, record in enumerate(self.records):
-            if not active[k]:
+            if record.finished:  # stopped before this epoch: the group did not step it
                 continue
             metrics = {**train_metrics[k], **pl_module.val_metrics[k]}
             self.last_metrics[k] = metrics
@@ -167,10 +164,14 @@ class Members(L.Callback):
                                 record.best_score,
                                 (record.best_epoch or 0) + 1,
                             )
-        pl_module.active.copy_(torch.tensor([not r.finished for r in self.records], device=pl_module.active.device))
+        pl_module.stop_members(self._finished())
         self._write_checkpoints(trainer, pl_module, improved_checkpoint, epoch)
-        if not bool(pl_module.active.any()):
+        if len(self._finished()) == len(self.records):
             trainer.should_stop = True
+
+    def _finished(self) -> list[int]:
+        """The members that have stopped early or failed."""
+        return [k for k, r in enumerate(self.records) if r.finished]
 
     def _failure(self, epoch: int, bad_step: int | None, metrics: dict[str, float], *, steps: int) -> str | None:
         if bad_step is not None:
