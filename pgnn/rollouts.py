@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import math
 import multiprocessing
 import os
@@ -27,21 +26,26 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from pgnn.atomic import write_json_atomic
+from pgnn.data.datamodule import ContactDataModule
 from pgnn.data.dataset import config_hash
-from pgnn.errors import CheckpointError, ConfigError
+from pgnn.errors import ConfigError
 from pgnn.modules.baselines import baseline_predictor
 from pgnn.modules.dynamics_module import DynamicsModule
-from pgnn.reporting.collect import RESULTS_FILE, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION, Run
+from pgnn.reporting.collect import Run
+from pgnn.results import ROLLOUTS_FORMAT_VERSION
+from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
 from pgnn.sim import build_scene
-from pgnn.sim.evaluation import evaluate_model
-from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict
-from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
-from pgnn.train import build_datamodule
-
-HYDRA_CONFIG = pathlib.Path(".hydra") / "config.yaml"
+from pgnn.sim.closed_loop import (
+    DIVERGENCE_THRESHOLD,
+    MEAN_KEYS,
+    OPEN_LOOP_HORIZONS,
+    OPEN_LOOP_STRIDE,
+    Predict,
+    evaluate_model,
+)
+from pgnn.training import build_datamodule
 
 
 def settings(trajectories: int | None = None) -> dict[str, Any]:
@@ -70,83 +74,22 @@ def find_runs(directories: Sequence[pathlib.Path]) -> tuple[list[pathlib.Path], 
         if not root.is_dir():
             raise ConfigError(f"directory {str(root)!r} does not exist")
         found = []
-        for path in sorted(root.rglob(RESULTS_FILE)):
-            try:
-                status = json.loads(path.read_text()).get("status")
-            except (OSError, ValueError, AttributeError):
-                status = "unreadable"
+        for run in find_run_dirs(root):
+            results = run.read_results()
+            status = results.get("status") if results is not None else "unreadable"
             if status != "ok":
-                notes.append(f"{path.parent}: results.json has status {status!r}, not a finished run")
-            elif not (path.parent / HYDRA_CONFIG).is_file():
-                notes.append(f"{path.parent}: no {HYDRA_CONFIG} (not written by python -m pgnn.train)")
+                notes.append(f"{run.path}: results.json has status {status!r}, not a finished run")
+            elif not run.has_config():
+                notes.append(f"{run.path}: no {CONFIG_FILE} (not written by python -m pgnn.train)")
             else:
-                found.append(path.parent)
+                found.append(run.path)
         if not found:
             raise ConfigError(
                 f"no finished run under {str(root)!r}: a run directory holds results.json with status ok and "
-                f"{HYDRA_CONFIG}, as python -m pgnn.train writes them"
+                f"{CONFIG_FILE}, as python -m pgnn.train writes them"
             )
         runs += [r for r in found if r not in runs]
     return runs, notes
-
-
-def checkpoint_path(run_dir: pathlib.Path, results: dict) -> pathlib.Path | None:
-    """The run's checkpoint file (None for a baseline): ``<run dir>/checkpoints/<name>``, else where results.json says.
-
-    The run directory's own copy first: results.json holds the absolute path the checkpoint was written to,
-    which a sweep directory moved or copied after training no longer has; a resumed run's checkpoints stay
-    in the directory it resumed from, which the path names.
-
-    Raises:
-        CheckpointError: a network run whose checkpoint is in neither place.
-    """
-    named = results.get("checkpoint") or ""
-    if not named:
-        return None
-    for candidate in (run_dir / "checkpoints" / pathlib.Path(named).name, pathlib.Path(named)):
-        if candidate.is_file():
-            return candidate
-    raise CheckpointError(
-        f"run {run_dir}: its checkpoint {named!r} (results.json) does not exist, nor does "
-        f"{run_dir / 'checkpoints' / pathlib.Path(named).name}; re-run the job or restore the file"
-    )
-
-
-def is_up_to_date(run_dir: pathlib.Path, results: dict, wanted: dict) -> bool:
-    """Whether ``<run dir>/rollouts.json`` holds rollouts of this checkpoint and config with these settings."""
-    try:
-        existing = json.loads((run_dir / ROLLOUTS_FILE).read_text())
-    except (OSError, ValueError):
-        return False
-    return (
-        isinstance(existing, dict)
-        and existing.get("format_version") == ROLLOUTS_FORMAT_VERSION
-        and existing.get("checkpoint") == (results.get("checkpoint") or "")
-        and existing.get("config_hash") == results.get("config_hash")
-        and existing.get("settings") == wanted
-    )
-
-
-def load_run_config(run_dir: pathlib.Path) -> DictConfig:
-    """The run's own config (``.hydra/config.yaml``), its dataset root made absolute as the run saw it.
-
-    ``paths.data_dir`` relative to the directory training started in (Hydra's ``runtime.cwd``, in
-    ``.hydra/hydra.yaml``), so the same datasets are found from any working directory.
-
-    Raises:
-        ConfigError: the config cannot be read.
-    """
-    try:
-        cfg = OmegaConf.load(run_dir / HYDRA_CONFIG)
-        data_dir = pathlib.Path(str(OmegaConf.select(cfg, "paths.data_dir", throw_on_missing=True)))
-    except Exception as err:  # OmegaConf/YAML raise many types for a broken or foreign file
-        raise ConfigError(f"run {run_dir}: {HYDRA_CONFIG} cannot be read ({type(err).__name__}: {err})") from err
-    if not data_dir.is_absolute():
-        hydra_yaml = run_dir / ".hydra" / "hydra.yaml"
-        cwd = OmegaConf.select(OmegaConf.load(hydra_yaml), "hydra.runtime.cwd") if hydra_yaml.is_file() else None
-        data_dir = pathlib.Path(cwd or os.getcwd()) / data_dir
-    cfg.paths.data_dir = str(data_dir)
-    return cfg
 
 
 def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> dict:
@@ -164,42 +107,22 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
             dataset hash, or samples this env config does not reproduce).
     """
     started = time.perf_counter()
-    results = json.loads((run_dir / RESULTS_FILE).read_text())
-    checkpoint = checkpoint_path(run_dir, results)
+    run = RunDir(run_dir)
+    results = run.read_results()
+    checkpoint = run.checkpoint_file(results)
     baseline = results.get("baseline")
     if checkpoint is None and not baseline:
         raise ConfigError(f"run {run_dir}: results.json names neither a checkpoint nor a baseline")
     network = DynamicsModule.load(str(checkpoint)) if checkpoint is not None else None
-
-    cfg = load_run_config(run_dir)
-    datamodule = build_datamodule(cfg)
-    expected = results.get("dataset_hashes") or {}
-    now = {name: config_hash(datamodule.envs[name]) for name in datamodule.env_names}
-    if expected and now != expected:  # before loading: a dataset that is not the run's is not generated
-        raise ConfigError(
-            f"run {run_dir}: it was trained and tested on the datasets {expected}; this pgnn makes {now} of its "
-            "config (the data format, MuJoCo or Menagerie changed since): re-run the job to roll it out"
-        )
-    datamodule.setup("fit")
+    cfg = run.load_config()
+    datamodule = _run_datamodule(run, cfg, results)
     per_env = {}
     for env in cfg.scenario.test:
-        env_cfg = datamodule.envs[env]
-        scene = build_scene(env_cfg)
         if network is not None:
             predict = _network_predictor(network)
         else:
             predict = _baseline_predictor(str(baseline), datamodule, env=env)
-        test = [int(i) for i in datamodule.splits[env].test]
-        per_env[env] = evaluate_model(
-            predict=predict,
-            env_cfg=env_cfg,
-            arrays=datamodule.datasets[env].arrays,
-            trajectories=test if trajectories is None else test[:trajectories],
-            scene=scene,
-            horizons=OPEN_LOOP_HORIZONS,
-            stride=OPEN_LOOP_STRIDE,
-            threshold=DIVERGENCE_THRESHOLD,
-        )
+        per_env[env] = _roll_out_env(datamodule, env, predict, trajectories)
     rollouts = {
         "format_version": ROLLOUTS_FORMAT_VERSION,
         "checkpoint": results.get("checkpoint") or "",
@@ -213,8 +136,39 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
         "per_env": per_env,
         "wall_time_s": time.perf_counter() - started,
     }
-    write_json_atomic(run_dir / ROLLOUTS_FILE, rollouts)
+    run.write_rollouts(rollouts)
     return rollouts
+
+
+def _run_datamodule(run: RunDir, cfg: DictConfig, results: dict) -> ContactDataModule:
+    """The data module the run was tested with, set up; ConfigError when this pgnn makes other datasets of it."""
+    datamodule = build_datamodule(cfg)
+    expected = results.get("dataset_hashes") or {}
+    now = {name: config_hash(datamodule.envs[name]) for name in datamodule.env_names}
+    if expected and now != expected:  # before loading: a dataset that is not the run's is not generated
+        raise ConfigError(
+            f"run {run.path}: it was trained and tested on the datasets {expected}; this pgnn makes {now} of its "
+            "config (the data format, MuJoCo or Menagerie changed since): re-run the job to roll it out"
+        )
+    datamodule.setup("fit")
+    return datamodule
+
+
+def _roll_out_env(datamodule: ContactDataModule, env: str, predict: Predict, trajectories: int | None) -> dict:
+    """``evaluate_model`` of ``predict`` on env's test trajectories (the first ``trajectories``; None: all)."""
+    env_cfg = datamodule.envs[env]
+    scene = build_scene(env_cfg)
+    test = [int(i) for i in datamodule.splits[env].test]
+    return evaluate_model(
+        predict=predict,
+        env_cfg=env_cfg,
+        arrays=datamodule.datasets[env].arrays,
+        trajectories=test if trajectories is None else test[:trajectories],
+        scene=scene,
+        horizons=OPEN_LOOP_HORIZONS,
+        stride=OPEN_LOOP_STRIDE,
+        threshold=DIVERGENCE_THRESHOLD,
+    )
 
 
 def pooled_mean(per_env: dict[str, dict]) -> dict:
@@ -256,10 +210,11 @@ def main(argv: list[str] | None = None) -> None:
         wanted = settings(args.trajectories)
         todo, rows = [], {}
         for run_dir in runs:
-            results = json.loads((run_dir / RESULTS_FILE).read_text())
-            checkpoint_path(run_dir, results)  # a missing checkpoint stops here, before any long work
-            if is_up_to_date(run_dir, results, wanted):
-                rows[run_dir] = _row(run_dir, results, json.loads((run_dir / ROLLOUTS_FILE).read_text()), "up to date")
+            run = RunDir(run_dir)
+            results = run.read_results()
+            run.checkpoint_file(results)  # a missing checkpoint stops here, before any long work
+            if run.rollouts_up_to_date(results, wanted):
+                rows[run_dir] = _row(run_dir, results, run.read_rollouts(results)[0], "up to date")
             else:
                 todo.append(run_dir)
                 rows[run_dir] = None
@@ -269,7 +224,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"skipping {note}")
     failures = []
     for i, (run_dir, outcome) in enumerate(_evaluate_all(todo, args.trajectories, args.workers), 1):
-        results = json.loads((run_dir / RESULTS_FILE).read_text())
+        results = RunDir(run_dir).read_results()
         if isinstance(outcome, ConfigError):
             failures.append(f"error: {outcome}")
             print(failures[-1], file=sys.stderr)

@@ -23,15 +23,14 @@ from conftest import REPO
 from omegaconf import OmegaConf, open_dict
 from test_train import make_cfg
 
-import pgnn.train as train_mod
-from pgnn import rollouts
+from pgnn import rollouts, training
 from pgnn.modules import baselines
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.losses import PROJECTION_MARGIN
 from pgnn.modules.physical import PhysicalDynamics
 from pgnn.reporting import tables
-from pgnn.sim import harness
-from pgnn.sim.evaluation import evaluate_model
+from pgnn.run_dir import RunDir
+from pgnn.sim import closed_loop
 
 ENV = "flat_horizontal"
 RUNS = ("pgnn", "projected", "rigid_body")  # sorted, as the command lists them
@@ -40,7 +39,7 @@ RUNS = ("pgnn", "projected", "rigid_body")  # sorted, as the command lists them
 def _train(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str) -> dict:
     """A tiny run as ``python -m pgnn.train`` leaves it: results.json and the job's (unresolved) config."""
     cfg = make_cfg(out, data_dir, *overrides)
-    results, _ = train_mod.train(cfg)
+    results, _ = training.train(cfg)
     task = copy.deepcopy(cfg)
     with open_dict(task):
         del task["hydra"]  # Hydra saves the job's config without its own node, interpolations kept
@@ -121,9 +120,9 @@ def test_every_run_gets_rollouts_json_with_finite_metrics(sweep, rolled):
 def test_a_projected_model_is_rolled_out_through_its_projection(sweep):
     """In contact, what the harness integrates satisfies the projection's constraint with the harness's J_c."""
     run = sweep / "projected"
-    network = DynamicsModule.load(str(rollouts.checkpoint_path(run, json.loads((run / "results.json").read_text()))))
+    network = DynamicsModule.load(str(RunDir(run).checkpoint_file(RunDir(run).read_results())))
     assert network.projection == "mass" and not network.hparams.get("second_order")
-    datamodule = train_mod.build_datamodule(rollouts.load_run_config(run))
+    datamodule = training.build_datamodule(RunDir(run).load_config())
     datamodule.setup("fit")
     network_predict, seen = rollouts._network_predictor(network), []
     unprojected = PhysicalDynamics(network.net, network.normaliser)
@@ -135,7 +134,7 @@ def test_a_projected_model_is_rolled_out_through_its_projection(sweep):
         seen.append((u, phi, contact["jc"], qdd, raw))
         return qdd
 
-    evaluate_model(
+    closed_loop.evaluate_model(
         predict=recording,
         env_cfg=datamodule.envs[ENV],
         arrays=datamodule.datasets[ENV].arrays,
@@ -159,9 +158,10 @@ def test_a_second_call_skips_up_to_date_runs(sweep, rolled, capsys):
     assert out.splitlines()[-1] == "0 runs evaluated, 3 up to date (skipped), 0 failed" and "up to date" in out
     assert {p: p.read_text() for p in sweep.rglob("rollouts.json")} == before
     results = json.loads((sweep / "pgnn" / "results.json").read_text())
-    assert rollouts.is_up_to_date(sweep / "pgnn", results, rollouts.settings(1))
-    assert not rollouts.is_up_to_date(sweep / "pgnn", results, rollouts.settings(None))  # other settings: redo
-    assert not rollouts.is_up_to_date(sweep / "pgnn", {**results, "checkpoint": "other.ckpt"}, rollouts.settings(1))
+    run = RunDir(sweep / "pgnn")
+    assert run.rollouts_up_to_date(results, rollouts.settings(1))
+    assert not run.rollouts_up_to_date(results, rollouts.settings(None))  # other settings: redo
+    assert not run.rollouts_up_to_date({**results, "checkpoint": "other.ckpt"}, rollouts.settings(1))
 
 
 def test_user_errors_exit_2_with_one_line(sweep, tmp_path, capsys):
@@ -187,7 +187,7 @@ def test_user_errors_exit_2_with_one_line(sweep, tmp_path, capsys):
 
 
 def test_a_baseline_predictor_predicts_what_the_baseline_was_scored_with(tmp_path, data_dir):
-    datamodule = train_mod.build_datamodule(make_cfg(tmp_path, data_dir, "model=linear"))
+    datamodule = training.build_datamodule(make_cfg(tmp_path, data_dir, "model=linear"))
     datamodule.setup("fit")
     rows = datamodule.parts["test"]
     inputs = baselines.physical_inputs(datamodule, part="test")
@@ -200,4 +200,4 @@ def test_a_baseline_predictor_predicts_what_the_baseline_was_scored_with(tmp_pat
         # linear: the scored inputs were standardised in float32, these in float64
         scale = np.abs(scored).max(axis=0)
         np.testing.assert_allclose(ours, scored, rtol=0, atol=1e-5 * scale.max(), err_msg=name)
-    assert tables.ROLLOUT_HORIZONS == harness.OPEN_LOOP_HORIZONS  # the report's columns are the command's
+    assert tables.ROLLOUT_HORIZONS == closed_loop.OPEN_LOOP_HORIZONS  # the report's columns are the command's
