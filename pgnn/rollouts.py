@@ -37,14 +37,9 @@ from pgnn.reporting.collect import Run
 from pgnn.results import ROLLOUTS_FORMAT_VERSION
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
 from pgnn.sim import build_scene
-from pgnn.sim.closed_loop import (
-    DIVERGENCE_THRESHOLD,
-    MEAN_KEYS,
-    OPEN_LOOP_HORIZONS,
-    OPEN_LOOP_STRIDE,
-    Predict,
-    evaluate_model,
-)
+from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict
+from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
 from pgnn.training import build_datamodule
 
 

@@ -30,7 +30,8 @@ from pgnn.modules.losses import PROJECTION_MARGIN
 from pgnn.modules.physical import PhysicalDynamics
 from pgnn.reporting import tables
 from pgnn.run_dir import RunDir
-from pgnn.sim import closed_loop
+from pgnn.sim import harness
+from pgnn.sim.evaluation import evaluate_model
 
 ENV = "flat_horizontal"
 RUNS = ("pgnn", "projected", "rigid_body")  # sorted, as the command lists them
@@ -134,7 +135,7 @@ def test_a_projected_model_is_rolled_out_through_its_projection(sweep):
         seen.append((u, phi, contact["jc"], qdd, raw))
         return qdd
 
-    closed_loop.evaluate_model(
+    evaluate_model(
         predict=recording,
         env_cfg=datamodule.envs[ENV],
         arrays=datamodule.datasets[ENV].arrays,
@@ -200,4 +201,4 @@ def test_a_baseline_predictor_predicts_what_the_baseline_was_scored_with(tmp_pat
         # linear: the scored inputs were standardised in float32, these in float64
         scale = np.abs(scored).max(axis=0)
         np.testing.assert_allclose(ours, scored, rtol=0, atol=1e-5 * scale.max(), err_msg=name)
-    assert tables.ROLLOUT_HORIZONS == closed_loop.OPEN_LOOP_HORIZONS  # the report's columns are the command's
+    assert tables.ROLLOUT_HORIZONS == harness.OPEN_LOOP_HORIZONS  # the report's columns are the command's
