@@ -9,9 +9,10 @@ import torch
 from test_train import make_cfg as train_cfg
 
 from pgnn import training
-from pgnn.callbacks.lambda_schedule import Annealing, ReLoBRaLo
 from pgnn.modules.checkpoint import read_checkpoint
-from pgnn.modules.member_step import Variants, gradient_probe
+from pgnn.modules.gradient_probe import gradient_probe
+from pgnn.modules.lambda_rules import Annealing, ReLoBRaLo
+from pgnn.modules.member_step import Variants
 
 
 def test_annealing_on_a_two_parameter_network_by_hand():

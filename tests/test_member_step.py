@@ -32,7 +32,8 @@ from pgnn.data.datamodule import TensorBatches
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
-from pgnn.modules.member_group import AdamSettings, MemberGroup, MemberSpec
+from pgnn.modules.member_group import MemberGroup
+from pgnn.modules.member_settings import AdamSettings, MemberSpec
 from pgnn.modules.member_step import MemberStep
 from pgnn.modules.networks import MLP
 

@@ -6,8 +6,9 @@ import hydra
 import pytest
 from hydra import compose, initialize
 
-from pgnn.callbacks.lambda_schedule import Cold, Constant, LambdaSchedules, Warm
+from pgnn.callbacks.lambda_schedule import LambdaSchedules
 from pgnn.errors import ConfigError
+from pgnn.modules.lambda_rules import Cold, Constant, Warm
 from pgnn.training import schedule_params
 
 
