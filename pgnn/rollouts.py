@@ -2,7 +2,7 @@
 
 Every run directory under the given directories (``results.json`` with status ok and
 ``.hydra/config.yaml``, as ``python -m pgnn.train`` leaves them) is rolled out in the data
-generation's computed-torque controller on its test trajectories (``pgnn.sim.closed_loop``), with
+generation's computed-torque controller on its test trajectories (``pgnn.sim.evaluation``), with
 the run's own config: the data module it was tested with (same datasets, same test
 trajectories) and its model (the checkpoint of a network; a baseline refitted as it was scored).
 The scores go to ``<run dir>/rollouts.json``; a run whose rollouts.json already holds the same

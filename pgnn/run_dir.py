@@ -8,7 +8,7 @@ A run directory, as ``python -m pgnn.train`` (one run, or one job of a sweep) le
       attempt.json            the config hash of an attempt that started here (to resume a killed job)
       train.lock              held while a process trains here
       checkpoints/            best-<epoch>.ckpt, last.ckpt
-      tb/ ...                 TensorBoard logs (conf/logger)
+      tensorboard/            TensorBoard logs (conf/logger)
       results.json            written last and atomically, only when the run succeeded (pgnn.results)
       rollouts.json           closed-loop rollouts of the run (python -m pgnn.rollouts)
 

@@ -1,5 +1,5 @@
 # @package _global_
-# The study (README "When does the penalty help?"): FFNN vs PGNN (lambda = 50) in every data regime
+# The study (docs/study.md): FFNN vs PGNN (lambda = 50) in every data regime
 # x scenario, 10 seeds, the paper's protocol. The _and_transfer scenarios train as flat / incline and
 # are also tested on every trajectory of the other plane, so each gives a Table 1 and a Table 2 cell
 # from one training; the _radius scenarios test on the largest circle radius (extrapolation).

@@ -185,7 +185,7 @@ def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False) 
 
 
 def baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
-    """A baseline as a ``pgnn.sim.closed_loop.Predict``, fitted on the training part as ``predict_baseline`` fits it.
+    """A baseline as a ``pgnn.sim.harness.Predict``, fitted on the training part as ``predict_baseline`` fits it.
 
     What ``fit_and_test_baseline`` scores at the recorded test inputs, made callable at any state:
     ``constant`` returns the training mean of q̈; ``linear`` standardises the 25 inputs with the

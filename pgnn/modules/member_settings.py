@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
-from pgnn.modules import losses
 from pgnn.modules.gradient_probe import DIAGNOSTIC_EVERY
 from pgnn.modules.member_step import Variants
 
@@ -72,14 +71,12 @@ class AdamSettings:
         }
 
 
-def _check(specs: Sequence[MemberSpec]) -> list[str | None]:
-    """Each member's adaptive kind (None: none, or no penalty); ValueError naming a bad penalty, projection or kind."""
-    for spec in specs:
-        if spec.penalty not in losses.PENALTIES:
-            raise ValueError(f"penalty = {spec.penalty!r} is not one of {losses.PENALTIES}")
-    for spec in specs:
-        if spec.projection not in PROJECTIONS:
-            raise ValueError(f"projection = {spec.projection!r} is not one of {PROJECTIONS}")
+def _adaptive_kinds(specs: Sequence[MemberSpec]) -> list[str | None]:
+    """Each member's adaptive kind (None: none, or no penalty); ValueError naming a kind that is neither rule.
+
+    The penalty and the projection are settings, checked once where the config is
+    (``pgnn.training.checks``), before any data is generated.
+    """
     kinds = [(s.adaptive or {}).get("kind") if s.use_penalty else None for s in specs]
     for kind in kinds:
         if kind not in ADAPTIVE_KINDS:
@@ -97,7 +94,7 @@ class MemberSettings(nn.Module):
         specs: Each member's spec.
 
     Raises:
-        ValueError: a spec's penalty, projection or adaptive kind is not one of those allowed.
+        ValueError: a spec's adaptive kind is neither annealing nor relobralo.
     """
 
     use_penalty: Tensor  # (K,) bool: the member's loss has L_IMP
@@ -113,7 +110,7 @@ class MemberSettings(nn.Module):
 
     def __init__(self, specs: Sequence[MemberSpec]) -> None:
         super().__init__()
-        kinds = _check(specs)
+        kinds = _adaptive_kinds(specs)
         adaptive = [s.adaptive or {} for s in specs]
         squared = [s.penalty == "squared_hinge" for s in specs]
         projects = [s.projection is not None for s in specs]

@@ -59,7 +59,7 @@ RATIO_METRIC = "nmse"  # the paired FFNN / PGNN comparison and its verdict
 
 # Closed-loop rollouts (rollouts.json "mean", per run: averaged over its test trajectories), aggregated over
 # seeds like METRICS, and their column headings. Open-loop errors are "open_loop_q_rms_rad.<steps>", at the
-# command's fixed horizons (pgnn.sim.closed_loop.OPEN_LOOP_HORIZONS).
+# command's fixed horizons (pgnn.sim.harness.OPEN_LOOP_HORIZONS).
 ROLLOUT_HORIZONS = (1, 10, 100)
 ROLLOUT_METRICS = {
     "tracking_rms_mm": "tip tracking RMS (mm)",

@@ -21,7 +21,7 @@ from pgnn.data.datamodule import ContactDataModule
 from pgnn.errors import ConfigError
 from pgnn.modules import losses
 from pgnn.modules.baselines import BASELINES
-from pgnn.modules.member_settings import ADAM_FIXED, AdamSettings
+from pgnn.modules.member_settings import ADAM_FIXED, PROJECTIONS, AdamSettings
 
 _MONITORED = ("val/mse", "val/l_imp", "val/violation_rate")
 
@@ -58,7 +58,7 @@ def check_config(cfg: DictConfig) -> None:
         raise ConfigError(f"model.loss.second_order = {cfg.model.loss.second_order!r} is invalid: true or false")
     projection = OmegaConf.select(cfg, "model.projection")
     if projection is not None:
-        if projection.get("metric") not in ("mass", "euclidean"):
+        if projection.get("metric") not in PROJECTIONS[1:]:
             raise ConfigError(f"model.projection.metric = {projection.get('metric')!r} is invalid: mass or euclidean")
         _int_at_least(cfg, "model.projection.warm_start_epochs", 0)
     baseline = OmegaConf.select(cfg, "model.baseline")

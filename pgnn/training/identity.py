@@ -29,6 +29,14 @@ MEMBER_SETTINGS = (
     "lambda_imp",
 )
 
+# The λ schedules moved from pgnn.callbacks.lambda_schedule to pgnn.modules.lambda_rules (issue 22). A class's
+# import path does not change a result, so the hash still sees the path the schedules had when the committed
+# study was trained: its sweep directories stay finished (and resumable) instead of all training again.
+_HASHED_TARGETS = {
+    f"pgnn.modules.lambda_rules.{name}": f"pgnn.callbacks.lambda_schedule.{name}"
+    for name in ("Constant", "Warm", "Cold", "Annealing", "ReLoBRaLo")
+}
+
 
 def run_config_hash(cfg: DictConfig) -> str:
     """Hash of everything that determines a run's result (not where it writes, nor how data is generated)."""
@@ -37,6 +45,9 @@ def run_config_hash(cfg: DictConfig) -> str:
         for key in cfg
         if key not in _NOT_RESULT_SETTINGS
     }
+    schedule = resolved.get("lambda_schedule")
+    if isinstance(schedule, dict) and schedule.get("_target_") in _HASHED_TARGETS:
+        resolved["lambda_schedule"] = {**schedule, "_target_": _HASHED_TARGETS[schedule["_target_"]]}
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

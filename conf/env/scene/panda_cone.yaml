@@ -20,7 +20,7 @@ plane:
   size: [0.6, 0.475, 0.1]               # full extents (paper)
   pos: [0.55, 0.115, 0.28]              # box centre; paper: (0.8, 0.115, 0.28); x moved into reach
   incline_deg: 0.0
-  condim: 1                             # frictionless normal contact; see README "Contact model"
+  condim: 1                             # frictionless normal contact; see docs/data.md "Contact model"
   friction: [0.3, 0.005, 0.0001]        # sliding, torsional, rolling
   solref: [0.02, 1.0]                   # MuJoCo defaults: time constant, damping ratio
   solimp: [0.9, 0.95, 0.001, 0.5, 2.0]

@@ -49,7 +49,7 @@ def tip_height_examples(runs: list[Run]) -> dict[SectionKey, dict]:
     """Section key -> one rolled-out test trajectory of FFNN and PGNN (the same trajectory, the lowest seed both have).
 
     Each value: ``{"scenario", "seed", "index", "traces": {model: trace}, "diverged_s": {model: s or None}}``,
-    from rollouts.json's per-trajectory ``trace`` (``pgnn.sim.closed_loop.height_trace``).
+    from rollouts.json's per-trajectory ``trace`` (``pgnn.sim.scores.height_trace``).
     """
     examples = {}
     for key in sorted({r.key for r in runs}):
