@@ -1,4 +1,4 @@
-"""Shared test set-up: the offline Menagerie folder and composed generation configs."""
+"""Shared test set-up: the offline Menagerie folder and the session's dataset cache (helpers live in helpers/)."""
 
 from __future__ import annotations
 
@@ -6,23 +6,15 @@ import os
 import pathlib
 
 import pytest
-from hydra import compose, initialize_config_dir
+from helpers.paths import REPO
 
 import pgnn  # noqa: F401  first: MuJoCo without OpenGL in the test process too, whatever MUJOCO_GL says
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
 _SHARED_MENAGERIE = REPO.parent / "shared" / "menagerie"
 
 # Tests run offline: use the Menagerie folder beside the checkout unless one is configured.
 if "MENAGERIE_ROOT" not in os.environ and _SHARED_MENAGERIE.is_dir():
     os.environ["MENAGERIE_ROOT"] = str(_SHARED_MENAGERIE)
-
-
-def compose_generate(*overrides: str):
-    """The ``generate`` config with ``overrides``, as ``python -m pgnn.generate`` would see it."""
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        return compose(config_name="generate", overrides=list(overrides))
 
 
 @pytest.fixture(scope="session")

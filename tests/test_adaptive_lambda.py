@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from test_train import make_cfg as train_cfg
+from helpers.configs import make_cfg as train_cfg
 
 from pgnn import training
 from pgnn.modules.checkpoint import read_checkpoint

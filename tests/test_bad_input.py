@@ -9,10 +9,9 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import compose_generate
-from hydra import compose, initialize
+from helpers.configs import compose_generate, compose_train, run
+from helpers.paths import REPO
 from hydra.errors import ConfigCompositionException, MissingConfigException
-from test_train import run
 
 import pgnn.bench
 import pgnn.report
@@ -102,11 +101,8 @@ def test_bad_input_gets_one_clear_message_and_leaves_nothing(command, args, mess
         text = str(err.value)
         assert not data.exists()
     elif command == "compose":
-        with (
-            pytest.raises((ConfigCompositionException, MissingConfigException)) as err,
-            initialize(version_base="1.3", config_path="../conf"),
-        ):
-            compose("train", overrides=args)
+        with pytest.raises((ConfigCompositionException, MissingConfigException)) as err:
+            compose_train(*args)
         text = str(err.value)
     elif command == "report":
         directory = _report_dirs(tmp_path)[args[0].strip("{}")]
@@ -121,8 +117,6 @@ def test_bad_input_gets_one_clear_message_and_leaves_nothing(command, args, mess
 def test_cli_bad_input_leaves_no_run_directory(tmp_path):
     import subprocess
     import sys
-
-    from conftest import REPO
 
     done = subprocess.run(
         [sys.executable, "-m", "pgnn.train", "data.batch_size=0", f"paths.output_dir={tmp_path}"],

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize
+from helpers.configs import TINY_ENV, compose_train, run
 
 import pgnn.modules.baselines as baselines
 from pgnn.data.datamodule import ContactDataModule
@@ -13,7 +13,7 @@ from pgnn.modules.scoring import score_predictions, score_test_outputs
 from pgnn.sim import build_scene, rigid_body_qdd
 
 # Train on the flat plane (always in contact), test on the 45 degree plane (mostly free motion):
-# 10 one-second trajectories per env, as tests/test_train.py's and test_launchers.py's tiny envs.
+# 10 one-second trajectories per env, as helpers.configs.TINY_ENV's flat env.
 TINY = [
     f"scenario.envs.{env}.{k}"
     for env in ("flat_horizontal", "incline_horizontal")
@@ -21,14 +21,9 @@ TINY = [
 ]
 
 
-def _compose(*overrides):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("train", overrides=list(overrides))
-
-
 @pytest.fixture(scope="module")
 def dm(data_dir) -> ContactDataModule:
-    cfg = _compose("scenario=flat_to_incline", f"paths.data_dir={data_dir}", *TINY)
+    cfg = compose_train("scenario=flat_to_incline", f"paths.data_dir={data_dir}", *TINY)
     module = ContactDataModule(
         envs=cfg.scenario.envs, train=list(cfg.scenario.train), test=list(cfg.scenario.test), data_dir=data_dir
     )
@@ -44,10 +39,10 @@ def _raw(dm: ContactDataModule, env: str, part: str) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("name", baselines.BASELINES)
 def test_baseline_configs_compose_on_ffnn(name):
-    model = _compose(f"model={name}").model
+    model = compose_train(f"model={name}").model
     assert model.baseline == name and model.name == name and model.use_penalty is False
     assert model.net.in_dim == 25 and "optimizer" in model and "loss" in model
-    assert _compose("model=ffnn").model.baseline is None and _compose("model=pgnn").model.baseline is None
+    assert compose_train("model=ffnn").model.baseline is None and compose_train("model=pgnn").model.baseline is None
 
 
 def test_linear_is_numpys_minimum_norm_least_squares_on_a_rank_deficient_batch():
@@ -157,14 +152,8 @@ def test_python_m_pgnn_train_model_constant_scores_the_mean_shift_over_the_test_
     Computed here in numpy from the raw arrays of the split (a constant predictor at the *test*
     mean would score exactly 1); no epochs, no checkpoint.
     """
-    from test_train import run
-
     results, _ = run(tmp_path, data_dir, "model=constant")
-    cfg = _compose(
-        f"paths.data_dir={data_dir}",
-        "scenario.envs.flat_horizontal.n_trajectories=10",
-        "scenario.envs.flat_horizontal.period_s=1",
-    )
+    cfg = compose_train(f"paths.data_dir={data_dir}", *TINY_ENV)
     split = ContactDataModule(
         envs=cfg.scenario.envs, train=["flat_horizontal"], test=["flat_horizontal"], data_dir=data_dir
     )

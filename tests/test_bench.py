@@ -3,24 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
 import pytest
-from conftest import REPO
+from helpers.paths import REPO
+from helpers.processes import python_m
 
 
 def test_quick_benchmark_writes_every_figure(tmp_path):
     out = tmp_path / "bench.json"
-    done = subprocess.run(
-        [sys.executable, "-m", "pgnn.bench", "--quick", "--data-dir", str(tmp_path / "data"), "--out", str(out)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        # MUJOCO_GL=osmesa as a headless user exports it: with OSMesa loaded, triton's import used to segfault
-        env={**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "osmesa"},
-        timeout=600,
+    # MUJOCO_GL=osmesa as a headless user exports it: with OSMesa loaded, triton's import used to segfault
+    done = python_m(
+        "pgnn.bench", "--quick", "--data-dir", str(tmp_path / "data"), "--out", str(out), MUJOCO_GL="osmesa"
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.strip().splitlines()[-1] == str(out)

@@ -16,7 +16,7 @@ import json
 import mujoco
 import numpy as np
 import pytest
-from conftest import compose_generate
+from helpers.configs import compose_generate
 
 from pgnn.errors import ConfigError
 from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles

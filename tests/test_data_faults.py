@@ -10,7 +10,9 @@ import sys
 import time
 
 import numpy as np
-from conftest import REPO, compose_generate
+from helpers.configs import compose_generate
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S
 
 from pgnn.data import dataset_dir, load_dataset
 from pgnn.sim.rollout import SAMPLE_FIELDS
@@ -35,7 +37,7 @@ def _complete_datasets(root: pathlib.Path) -> list[pathlib.Path]:
 def test_generation_killed_halfway_leaves_nothing_and_the_rerun_matches(tmp_path):
     victim = _start(tmp_path / "killed")
     seen = b""
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + HANG_GUARD_S
     halfway = (b"2/6", b"3/6", b"4/6")  # trajectories done, as the progress bar reports them
     while not any(h in seen for h in halfway) and time.monotonic() < deadline:
         chunk = os.read(victim.stderr.fileno(), 4096)
@@ -67,7 +69,7 @@ def test_leftover_temporary_directory_is_never_read_and_gets_cleaned(tmp_path):
 
 def test_two_processes_asking_at_once_both_succeed_and_generate_once(tmp_path):
     first, second = _start(tmp_path), _start(tmp_path)
-    outputs = [p.communicate(timeout=300) for p in (first, second)]
+    outputs = [p.communicate(timeout=HANG_GUARD_S) for p in (first, second)]
     assert first.returncode == 0 and second.returncode == 0, outputs
     printed = {out.decode().strip().splitlines()[-1] for out, _ in outputs}
     assert len(printed) == 1

@@ -7,7 +7,7 @@ import itertools
 import mujoco
 import numpy as np
 import pytest
-from conftest import compose_generate
+from helpers.configs import compose_generate
 
 from pgnn.errors import MenagerieUnavailable
 from pgnn.sim.scene import build_scene

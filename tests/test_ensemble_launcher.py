@@ -11,11 +11,13 @@ import sys
 
 import pytest
 import yaml
-from conftest import REPO
+from helpers.configs import TINY_ENV
+from helpers.files import snapshot
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S, ProcessTree, assert_sweep_died_with_main, wait_for
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import setup_globals
 from omegaconf import OmegaConf
-from test_train import TINY_ENV
 
 from hydra_plugins.pgnn_ensemble_launcher._grouping import Job, heaviest_first, make_groups
 from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE
@@ -33,7 +35,9 @@ def _command(out, data_dir, *args: str) -> list[str]:
 
 
 def _multirun(out, data_dir, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(_command(out, data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        _command(out, data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S
+    )
 
 
 def _job_dirs(sweep) -> list[str]:
@@ -42,10 +46,6 @@ def _job_dirs(sweep) -> list[str]:
 
 def _launches(sweep) -> list[dict]:
     return json.loads((sweep / MANIFEST_FILE).read_text())["launches"]
-
-
-def _snapshot(root) -> dict[str, tuple[int, bytes]]:
-    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, p.read_bytes()) for p in root.rglob("*") if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def twin_sweeps(tmp_path_factory, data_dir):
         for launcher, sweep in sweeps.items()
     }
     for launcher, process in running.items():
-        output = process.communicate(timeout=300)[0]
+        output = process.communicate(timeout=HANG_GUARD_S)[0]
         assert process.returncode == 0, f"{launcher}:\n{output[-3000:]}"
     return sweeps
 
@@ -120,11 +120,11 @@ def test_a_rerun_leaves_finished_jobs_alone_and_resumes_an_interrupted_one(twin_
     ensemble = twin_sweeps["ensemble"]
     interrupted = ensemble / "flat/pgnn/constant/seed1_job3"
     (interrupted / "results.json").unlink()  # what a killed group leaves: attempt.json, last.ckpt, no results
-    finished = {job: _snapshot(ensemble / job) for job in _job_dirs(ensemble) if job not in str(interrupted)}
+    finished = {job: snapshot(ensemble / job) for job in _job_dirs(ensemble) if job not in str(interrupted)}
 
     done = _multirun(ensemble.parent, data_dir, *TABLE_SWEEP, "hydra/launcher=ensemble", f"hydra.sweep.dir={ensemble}")
     assert done.returncode == 0, done.stderr[-3000:]
-    assert {job: _snapshot(ensemble / job) for job in finished} == finished
+    assert {job: snapshot(ensemble / job) for job in finished} == finished
     resumed = json.loads((interrupted / "results.json").read_text())
     assert resumed["status"] == "ok" and resumed["resumed_from"] == str(interrupted / "checkpoints" / "last.ckpt")
     _, again = _launches(ensemble)
@@ -138,7 +138,11 @@ def test_jobs_are_grouped_by_what_they_share_and_a_failing_job_fails_alone(tmp_p
     # The groups run as submitit jobs (its local executor: one process per group, at once).
     sweep = tmp_path / "sweep"
     args = ["model=pgnn", "data.batch_size=16,32", "lambda_imp=50,1e300,-1", "hydra/launcher=ensemble"]
-    args += ["hydra.launcher.executor=submitit", "hydra.launcher.cluster=local", "hydra.launcher.timeout_min=10"]
+    args += [
+        "hydra.launcher.executor=submitit",
+        "hydra.launcher.cluster=local",
+        f"hydra.launcher.timeout_min={HANG_GUARD_S // 60}",
+    ]
     done = _multirun(tmp_path, data_dir, *args, f"hydra.sweep.dir={sweep}")
     assert done.returncode != 0  # Hydra reports the first failed job once every group is done
     assert "training loss became non-finite" in done.stderr
@@ -204,20 +208,18 @@ def test_each_job_config_is_resolvable_alone_and_keeps_its_plain_interpolations(
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="walks /proc")
 def test_group_workers_stop_training_when_the_launcher_is_killed(tmp_path, data_dir):
-    from test_process_lifetime import _assert_sweep_died_with_main, _Tree, _wait_for
-
     out = tmp_path / "out"
     args = ["data.batch_size=16,32", "hydra/launcher=ensemble", "hydra.launcher.n_jobs=2"]
     command = _command(out, data_dir, *args, "trainer.max_epochs=1000", "callbacks.early_stopping=null")
-    with _Tree(command, tmp_path / "sweep.log", cwd=REPO) as tree:
+    with ProcessTree(command, tmp_path / "sweep.log", cwd=REPO) as tree:
 
         def both_groups_training() -> bool:
             return len({p.parents[1] for p in out.glob("multirun/*/flat/pgnn/constant/*/checkpoints/*.ckpt")}) == 2
 
-        _wait_for(both_groups_training, timeout=120, what="both groups to write a checkpoint", step=0.2, running=tree)
+        wait_for(both_groups_training, what="both groups to write a checkpoint", step=0.2, running=tree)
         workers = tree.children("spawn_main")
         assert len(workers) == 2, f"expected 2 group workers started by the launcher, got {workers}"
-        _assert_sweep_died_with_main(tree, out, workers, quiet_s=1.0)
+        assert_sweep_died_with_main(tree, out, workers, quiet_s=1.0)
 
 
 def test_groups_start_heaviest_first():

@@ -9,21 +9,13 @@ import sys
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize
-from hydra.core.hydra_config import HydraConfig
+from helpers.configs import run
+from helpers.processes import HANG_GUARD_S
 
 import pgnn.export as export_mod
-from pgnn import training
 from pgnn.modules.dynamics_module import DynamicsModule
 
 ENV = "flat_horizontal"
-# 10 one-second trajectories, one epoch: 7 train, 2 val, 1 test trajectory (100 samples)
-TINY = [
-    f"scenario.envs.{ENV}.n_trajectories=10",
-    f"scenario.envs.{ENV}.period_s=1",
-    "trainer.max_epochs=1",
-    "seed=0",
-]
 FIELDS = ("q", "qd", "tau", "u", "phi")
 # Absolute, in rad/s^2: float32 rounding differences between torch and another runtime (kernel
 # order, fused Gemm) scale with the size of the output, not with each entry, and many entries of q̈
@@ -68,14 +60,8 @@ print(json.dumps(info))
 def trained(tmp_path_factory, data_dir):
     """A real run through ``train(cfg)``: (results, datamodule)."""
     out = tmp_path_factory.mktemp("export_run")
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(
-            "train",
-            overrides=[f"paths.data_dir={data_dir}", f"paths.output_dir={out}", f"output_dir={out}", *TINY],
-            return_hydra_config=True,
-        )
-    HydraConfig().set_config(cfg)
-    results, objects = training.train(cfg)
+    # the tiny env (10 one-second trajectories), one epoch: 7 train, 2 val, 1 test trajectory (100 samples)
+    results, objects = run(out, data_dir, "trainer.max_epochs=1", "seed=0")
     return results, objects["datamodule"]
 
 
@@ -95,7 +81,7 @@ def exported(trained, tmp_path_factory):
         for fmt, path in paths.items()
     }
     for fmt, proc in procs.items():
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = proc.communicate(timeout=HANG_GUARD_S)
         assert proc.returncode == 0, stderr
         assert stdout.split() == [str(paths[fmt]), str(paths[fmt]) + ".json"]
         assert stderr == "", stderr  # deprecation notices and exporter chatter are handled, nothing leaks
@@ -128,7 +114,7 @@ def run_fresh(tmp_path, model: pathlib.Path, fmt: str, batches: dict, blocked: s
         text=True,
         cwd=tmp_path,
         env=env,
-        timeout=120,
+        timeout=HANG_GUARD_S,
     )
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout.splitlines()[-1])

@@ -10,8 +10,10 @@ import sys
 import time
 
 import pytest
-from conftest import REPO
-from test_train import TINY_ENV, run
+from helpers.configs import TINY_ENV, run
+from helpers.files import snapshot
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S, wait_for
 
 from pgnn.errors import CheckpointError
 from pgnn.modules.dynamics_module import DynamicsModule
@@ -23,14 +25,6 @@ LONGER_ENV = ["scenario.envs.flat_horizontal.n_trajectories=20", "scenario.envs.
 def _train_cmd(data_dir, *args: str, multirun: bool = False) -> list[str]:
     flags = ["-m"] if multirun else []  # Hydra wants its flags before the overrides
     return [sys.executable, "-m", "pgnn.train", *flags, f"paths.data_dir={data_dir}", *args]
-
-
-def _wait_for(path, process, timeout=300.0):
-    deadline = time.monotonic() + timeout
-    while not path.exists():
-        assert process.poll() is None, process.communicate()[1][-3000:]
-        assert time.monotonic() < deadline, f"{path} did not appear"
-        time.sleep(0.02)
 
 
 def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_path, data_dir):
@@ -50,7 +44,7 @@ def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_pat
         text=True,
     )
     last = run_dir / "checkpoints" / "last.ckpt"
-    _wait_for(last, victim)  # epoch 0 is done; epoch 1 is running
+    wait_for(last.exists, what=f"{last} to appear", running=victim, step=0.02)  # epoch 0 is done; epoch 1 is running
     time.sleep(0.2)
     victim.send_signal(signal.SIGKILL)
     victim.wait()
@@ -80,10 +74,7 @@ def test_sweep_killed_halfway_reruns_only_unfinished_jobs(tmp_path, data_dir):
     victim = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
-    deadline = time.monotonic() + 300
-    while not list(sweep.glob("**/results.json")):
-        assert victim.poll() is None and time.monotonic() < deadline, victim.communicate()[1][-3000:]
-        time.sleep(0.02)
+    wait_for(lambda: list(sweep.glob("**/results.json")), what="a first finished job", running=victim, step=0.02)
     os.killpg(victim.pid, signal.SIGKILL)
     victim.wait()
     finished = {p: p.stat().st_mtime_ns for p in sweep.glob("**/results.json")}
@@ -120,14 +111,6 @@ def test_corrupt_checkpoint_names_the_file(tmp_path, data_dir, damage):
         DynamicsModule.load(str(bad))
 
 
-def _snapshot(run_dir) -> dict:
-    return {
-        str(p.relative_to(run_dir)): (p.stat().st_mtime_ns, p.read_bytes())
-        for p in sorted(run_dir.rglob("*"))
-        if p.is_file()
-    }
-
-
 def test_a_rerun_while_the_job_is_locked_leaves_its_files_alone(tmp_path, data_dir):
     from pgnn import locks
 
@@ -136,9 +119,11 @@ def test_a_rerun_while_the_job_is_locked_leaves_its_files_alone(tmp_path, data_d
     subprocess.run(_train_cmd(data_dir, *args), cwd=REPO, check=True, capture_output=True)
     (run_dir / "results.json").unlink()  # as a killed job leaves it: attempt.json and last.ckpt, no results
     with locks.exclusive(run_dir / "train.lock"):  # this test process is "the process training the job"
-        before = _snapshot(run_dir)
-        again = subprocess.run(_train_cmd(data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=300)
-        after = _snapshot(run_dir)
+        before = snapshot(run_dir)
+        again = subprocess.run(
+            _train_cmd(data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S
+        )
+        after = snapshot(run_dir)
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"another process is training this job (pid {os.getpid()}" in again.stdout + again.stderr
     hydra_own = {"train.log"} | {name for name in after if name.startswith(".hydra/")}  # written before pgnn runs
@@ -147,7 +132,9 @@ def test_a_rerun_while_the_job_is_locked_leaves_its_files_alone(tmp_path, data_d
     }
     assert not (run_dir / "results.json").exists()
 
-    resumed = subprocess.run(_train_cmd(data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run(
+        _train_cmd(data_dir, *args), cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S
+    )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert json.loads((run_dir / "results.json").read_text())["resumed_from"] == str(
         run_dir / "checkpoints" / "last.ckpt"
@@ -161,7 +148,7 @@ def test_train_log_holds_the_run_summary_data_epochs_and_result(tmp_path, data_d
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_GUARD_S,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())

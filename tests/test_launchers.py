@@ -7,9 +7,9 @@ import subprocess
 import sys
 
 import pytest
-from conftest import REPO
-from hydra import compose, initialize
-from test_train import TINY_ENV
+from helpers.configs import TINY_ENV, compose_train
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S
 
 
 def _multirun(tmp_path, data_dir, *args: str) -> subprocess.CompletedProcess:
@@ -28,7 +28,7 @@ def _multirun(tmp_path, data_dir, *args: str) -> subprocess.CompletedProcess:
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=900,
+        timeout=HANG_GUARD_S,
     )
 
 
@@ -48,7 +48,13 @@ def test_joblib_runs_two_jobs_in_parallel_into_one_sweep_and_generates_the_data_
 
 
 def test_submitit_local_runs_two_jobs(tmp_path, data_dir):
-    done = _multirun(tmp_path, data_dir, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=15", "seed=0,1")
+    done = _multirun(
+        tmp_path,
+        data_dir,
+        "hydra/launcher=submitit_local",
+        f"hydra.launcher.timeout_min={HANG_GUARD_S // 60}",
+        "seed=0,1",
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert _seeds(tmp_path.glob("multirun/*/flat/pgnn/constant/seed*_job*/results.json")) == [0, 1]
 
@@ -71,18 +77,15 @@ def test_experiment_sweep_layout_names_jobs_by_their_overrides(tmp_path, data_di
     assert json.loads(result.read_text())["test_envs"] == ["incline_horizontal"]
 
 
-def _compose(*overrides):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("train", overrides=list(overrides), return_hydra_config=True)
-
-
 def test_slurm_launcher_config_composes_with_the_documented_settings():
-    cfg = _compose("hydra/launcher=slurm", "hydra.launcher.partition=gpu", "hydra.launcher.gpus_per_node=1")
+    cfg = compose_train(
+        "hydra/launcher=slurm", "hydra.launcher.partition=gpu", "hydra.launcher.gpus_per_node=1", hydra=True
+    )
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher")
     assert (launcher.partition, launcher.gpus_per_node, launcher.cpus_per_task) == ("gpu", 1, 1)
     assert launcher.timeout_min == 180 and launcher.mem_gb == 4
-    plain = _compose("hydra/launcher=submitit_slurm")
+    plain = compose_train("hydra/launcher=submitit_slurm", hydra=True)
     assert plain.hydra.launcher._target_.endswith("SlurmLauncher")
 
 
@@ -104,7 +107,7 @@ def test_slurm_launcher_config_composes_with_the_documented_settings():
     ],
 )
 def test_experiments_define_the_paper_sweeps(experiment, params, jobs):
-    cfg = _compose(f"experiment={experiment}")
+    cfg = compose_train(f"experiment={experiment}", hydra=True)
     sweep = cfg.hydra.sweeper.params
     for key, value in params.items():
         assert sweep[key] == value

@@ -24,8 +24,9 @@ import sys
 
 import pytest
 import torch
-from conftest import REPO
-from test_train import TINY_ENV, make_cfg, run
+from helpers.configs import TINY_ENV, make_cfg, run
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S
 
 from pgnn import training
 from pgnn.data.datamodule import TensorBatches
@@ -293,7 +294,7 @@ def test_without_a_cxx_compiler_the_run_falls_back_to_the_uncompiled_step_with_o
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_GUARD_S,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stderr.count("CompileFallbackWarning") == 1, proc.stderr[-3000:]

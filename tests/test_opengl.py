@@ -9,7 +9,8 @@ import os
 import subprocess
 import sys
 
-from conftest import REPO
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S, python_m
 
 _GL_LIBRARIES = ("libOSMesa", "libEGL", "libGL.", "libGLX", "libglfw")
 
@@ -21,7 +22,7 @@ def _run(code: str, **env: str) -> subprocess.CompletedProcess:
         capture_output=True,
         text=True,
         env={**os.environ, "PYTHONPATH": str(REPO), **env},
-        timeout=300,
+        timeout=HANG_GUARD_S,
     )
 
 
@@ -38,22 +39,14 @@ def test_pgnn_processes_load_no_opengl_library_and_keep_the_users_choice():
 
 
 def test_a_training_run_with_mujoco_gl_osmesa_exported(tmp_path, data_dir):
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pgnn.train",
-            "scenario.envs.flat_horizontal.n_trajectories=6",
-            "scenario.envs.flat_horizontal.period_s=1",
-            "trainer.max_epochs=1",
-            f"paths.data_dir={data_dir}",
-            f"paths.output_dir={tmp_path}",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "osmesa"},
-        timeout=600,
+    done = python_m(
+        "pgnn.train",
+        "scenario.envs.flat_horizontal.n_trajectories=6",
+        "scenario.envs.flat_horizontal.period_s=1",
+        "trainer.max_epochs=1",
+        f"paths.data_dir={data_dir}",
+        f"paths.output_dir={tmp_path}",
+        MUJOCO_GL="osmesa",
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert list(tmp_path.glob("train/flat/pgnn/seed0/*/results.json"))

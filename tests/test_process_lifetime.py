@@ -7,176 +7,44 @@ its start time against pid reuse, identifies them). Linux only.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import pathlib
 import signal
 import subprocess
 import sys
 import textwrap
 import time
-from typing import NamedTuple
 
 import pytest
-from conftest import REPO
+from helpers.paths import REPO
+from helpers.processes import (
+    HANG_GUARD_S,
+    SCRIPT_LIFETIME_S,
+    ProcessTree,
+    alive,
+    assert_all_exit,
+    assert_sweep_died_with_main,
+    cmdline,
+    stat,
+    wait_for,
+)
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="walks /proc")
-
-EXIT_WITHIN_S = 5.0  # kill -9 of the main process -> none of its descendants left
-SCRIPT_LIFETIME_S = 60  # helper scripts below end by themselves even if a test's clean-up failed
-
-
-class _Proc(NamedTuple):
-    ppid: int
-    state: str
-    start: int  # clock ticks after boot: with the pid, names one process (pids are reused)
-    cpu_s: float
-    group: int
-
-
-def _stat(pid: int) -> _Proc | None:
-    try:
-        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    return _Proc(int(fields[1]), fields[0], int(fields[19]), cpu_s, int(fields[2]))
-
-
-def _all_stats() -> dict[int, _Proc]:
-    stats = {int(p.name): _stat(int(p.name)) for p in pathlib.Path("/proc").iterdir() if p.name.isdigit()}
-    return {pid: st for pid, st in stats.items() if st is not None}
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return pathlib.Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-def _alive(pid: int, start: int) -> bool:
-    stat = _stat(pid)
-    return stat is not None and stat.start == start and stat.state not in "ZX"
-
-
-def _wait_for(predicate, *, timeout: float, what: str, step: float = 0.05, running: _Tree | None = None):
-    """``predicate()`` once true; fails after ``timeout`` s, or as soon as ``running``'s main process ended."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        if running is not None and running.main.poll() is not None:
-            log = running.log.read_text(errors="replace")[-3000:]
-            raise AssertionError(f"exited ({running.main.returncode}) before {what}:\n{log}")
-        time.sleep(step)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
-class _Tree:
-    """A started command and every descendant seen so far (pid -> start time), killed on exit."""
-
-    def __init__(self, command: list[str], log: pathlib.Path, **popen) -> None:
-        self.log = log
-        with log.open("wb") as out:  # a file, not a pipe: a full pipe would stall the processes
-            # its own process group only so that clean-up finds descendants a failed test never saw
-            self.main = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, **popen)
-        main_stat = _stat(self.main.pid)
-        self.seen = {self.main.pid: main_stat.start} if main_stat else {}
-
-    def refresh(self) -> dict[int, _Proc]:
-        """Descendants alive now (pid -> stat), remembered in ``seen``."""
-        stats = _all_stats()
-        tree = {self.main.pid}
-        grew = True
-        while grew:
-            found = {pid for pid, st in stats.items() if st.ppid in tree and _alive(pid, st.start)} - tree
-            tree |= found
-            grew = bool(found)
-        tree.discard(self.main.pid)
-        for pid in tree:
-            self.seen.setdefault(pid, stats[pid].start)
-        return {pid: stats[pid] for pid in tree}
-
-    def children(self, marker: str) -> dict[int, _Proc]:
-        """Direct children whose command line contains ``marker``."""
-        return {pid: st for pid, st in self.refresh().items() if st.ppid == self.main.pid and marker in _cmdline(pid)}
-
-    def kill_main(self) -> float:
-        """``kill -9`` the main process (after one last look at its descendants); returns when."""
-        self.refresh()
-        os.kill(self.main.pid, signal.SIGKILL)
-        killed_at = time.monotonic()
-        self.main.wait(timeout=10)
-        return killed_at
-
-    def left_alive(self) -> list[str]:
-        return [
-            f"{pid}: {_cmdline(pid)[:120]}"
-            for pid, start in self.seen.items()
-            if pid != self.main.pid and _alive(pid, start)
-        ]
-
-    def __enter__(self) -> _Tree:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.main.poll() is None:
-            self.refresh()
-            self.main.kill()
-            self.main.wait(timeout=10)
-        main_start = self.seen.get(self.main.pid, 0)
-        stats = _all_stats().items()
-        group = {pid: st.start for pid, st in stats if st.group == self.main.pid and st.start >= main_start}
-        for pid, start in {**self.seen, **group}.items():
-            if _alive(pid, start):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-
-
-def _assert_all_exit(tree: _Tree, killed_at: float) -> float:
-    """Wait until no descendant is alive; returns how long that took after the kill."""
-    try:
-        _wait_for(lambda: not tree.left_alive(), timeout=EXIT_WITHIN_S, what="the descendants to exit")
-    except AssertionError:
-        pytest.fail(f"alive {EXIT_WITHIN_S} s after kill -9 of the main process: {tree.left_alive()}")
-    return time.monotonic() - killed_at
-
-
-def _mtimes(root: pathlib.Path) -> dict[str, int]:
-    return {str(p): p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
-
-
-def _assert_sweep_died_with_main(tree: _Tree, out: pathlib.Path, workers: list[int], *, quiet_s: float) -> float:
-    """kill -9 the main process of a sweep writing into ``out``: every descendant exits, no file in
-    ``out`` changes afterwards, no job finished, and each worker said why it exited. Returns the exit delay."""
-    killed_at = tree.kill_main()
-    after = _assert_all_exit(tree, killed_at)
-    before = _mtimes(out)
-    time.sleep(quiet_s)
-    assert _mtimes(out) == before, "files in the sweep directory changed after its processes were killed"
-    assert not list(out.rglob("results.json"))
-    log = tree.log.read_text(errors="replace")
-    for pid in workers:
-        assert f"pgnn: parent process {tree.main.pid} died; process {pid} exits with it" in log
-    return after
 
 
 def test_generation_workers_and_resource_tracker_exit_when_the_main_process_is_killed(tmp_path):
     data = tmp_path / "data"
     command = [sys.executable, "-m", "pgnn.generate", "env=flat_horizontal", "env.n_trajectories=8"]
     command += ["env.period_s=1", "workers=2", f"paths.data_dir={data}"]
-    with _Tree(command, tmp_path / "generate.log", cwd=REPO) as tree:
+    with ProcessTree(command, tmp_path / "generate.log", cwd=REPO) as tree:
 
         def busy_workers():  # both spawn workers have imported pgnn and are working (IK, then rollouts)
             workers = tree.children("spawn_main")
             return workers if len(workers) == 2 and all(w.cpu_s >= 0.3 for w in workers.values()) else None
 
-        workers = _wait_for(busy_workers, timeout=60, what="two busy generation workers", running=tree)
-        assert any("resource_tracker" in _cmdline(pid) for pid in tree.refresh())
+        workers = wait_for(busy_workers, what="two busy generation workers", running=tree)
+        assert any("resource_tracker" in cmdline(pid) for pid in tree.refresh())
         killed_at = tree.kill_main()
-        after = _assert_all_exit(tree, killed_at)
+        after = assert_all_exit(tree, killed_at)
         print(f"generation: every descendant gone {after:.2f} s after kill -9")
         log = tree.log.read_text(errors="replace")
         for pid in workers:
@@ -190,16 +58,16 @@ def test_joblib_sweep_workers_stop_training_when_the_main_process_is_killed(tmp_
     command += ["hydra.launcher.n_jobs=2", "scenario.envs.flat_horizontal.n_trajectories=6"]
     command += ["scenario.envs.flat_horizontal.period_s=1", "trainer.max_epochs=1000", "callbacks.early_stopping=null"]
     command += [f"paths.output_dir={out}", f"paths.data_dir={data_dir}"]
-    with _Tree(command, tmp_path / "sweep.log", cwd=REPO) as tree:
+    with ProcessTree(command, tmp_path / "sweep.log", cwd=REPO) as tree:
 
         def both_jobs_training() -> bool:  # the logger writes its first event when fit starts
             events = out.glob("multirun/*/flat/pgnn/constant/seed*_job*/tensorboard/events.out.tfevents.*")
             return {p.parts[-3] for p in events} == {"seed0_job0", "seed1_job1"}
 
-        _wait_for(both_jobs_training, timeout=120, what="both jobs to start training", step=0.2, running=tree)
+        wait_for(both_jobs_training, what="both jobs to start training", step=0.2, running=tree)
         workers = tree.children("popen_loky_posix")
         assert len(workers) == 2, f"expected 2 loky workers started by the main process, got {workers}"
-        after = _assert_sweep_died_with_main(tree, out, workers, quiet_s=2.0)
+        after = assert_sweep_died_with_main(tree, out, workers, quiet_s=2.0)
         print(f"joblib sweep: every descendant gone {after:.2f} s after kill -9")
 
 
@@ -246,15 +114,13 @@ def test_a_child_of_a_pgnn_process_and_its_own_child_exit_when_it_is_killed(tmp_
     prelude = "del os.pidfd_open" if watchdog == "polling" else ""
     child = _CHILD.format(prelude=prelude, grandchild=grandchild, flag=str(flags[0]), lifetime=SCRIPT_LIFETIME_S)
     parent = textwrap.dedent(_PARENT.format(child=child, lifetime=SCRIPT_LIFETIME_S))
-    with _Tree([sys.executable, "-c", parent], tmp_path / "parent.log") as tree:
-        _wait_for(
-            lambda: all(f.exists() for f in flags), timeout=30, what="child and grandchild to start", running=tree
-        )
+    with ProcessTree([sys.executable, "-c", parent], tmp_path / "parent.log") as tree:
+        wait_for(lambda: all(f.exists() for f in flags), what="child and grandchild to start", running=tree)
         assert [f.read_text() for f in flags] == ["True", "True"]
         time.sleep(0.6)  # longer than a polling interval: the ended thread must not count as a dead parent
         assert len(tree.refresh()) == 2, tree.log.read_text()
         killed_at = tree.kill_main()
-        _assert_all_exit(tree, killed_at)
+        assert_all_exit(tree, killed_at)
         assert f"pgnn: parent process {tree.main.pid} died" in tree.log.read_text()
 
 
@@ -276,11 +142,11 @@ def test_a_child_whose_pgnn_parent_died_before_it_imported_pgnn_exits_when_it_do
     child = _LATE_CHILD.format(go=str(go), flag=str(flag), lifetime=SCRIPT_LIFETIME_S)
     parent = f"import subprocess, sys, time\nimport pgnn\nsubprocess.Popen([sys.executable, '-c', {child!r}])\n"
     parent += f"time.sleep({SCRIPT_LIFETIME_S})\n"
-    with _Tree([sys.executable, "-c", parent], tmp_path / "parent.log") as tree:
-        _wait_for(tree.refresh, timeout=30, what="the child to start", running=tree)
+    with ProcessTree([sys.executable, "-c", parent], tmp_path / "parent.log") as tree:
+        wait_for(tree.refresh, what="the child to start", running=tree)
         killed_at = tree.kill_main()
         go.touch()
-        _assert_all_exit(tree, killed_at)
+        assert_all_exit(tree, killed_at)
         assert not flag.exists()
         assert f"pgnn: parent process {tree.main.pid} died" in tree.log.read_text()
 
@@ -299,7 +165,7 @@ else:
     env[lifetime.ENV_VAR] = stale.format(pid=pid, start=start, boot=boot, other=lifetime.identity(os.getppid()))
 child = subprocess.Popen([sys.executable, "-c", {child!r}], env=env)
 pathlib.Path({pid_file!r}).write_text(str(child.pid))
-for _ in range(600):  # exit only once the child has decided whether to follow this process
+for _ in range({polls}):  # exit only once the child has decided whether to follow this process
     if pathlib.Path({flag!r}).exists():
         break
     time.sleep(0.05)
@@ -318,17 +184,19 @@ for _ in range(600):  # exit only once the child has decided whether to follow t
 def test_a_process_whose_parent_is_not_the_named_pgnn_process_outlives_its_parent(tmp_path, stale):
     flag, pid_file = tmp_path / "child.flag", tmp_path / "child.pid"
     child = _GRANDCHILD.format(flag=str(flag), lifetime=SCRIPT_LIFETIME_S)
-    launcher = textwrap.dedent(_LAUNCHER.format(stale=stale, child=child, pid_file=str(pid_file), flag=str(flag)))
+    launcher = textwrap.dedent(
+        _LAUNCHER.format(stale=stale, child=child, pid_file=str(pid_file), flag=str(flag), polls=HANG_GUARD_S * 20)
+    )
     child = None
     try:
-        subprocess.run([sys.executable, "-c", launcher], check=True, timeout=60)  # it has exited
+        subprocess.run([sys.executable, "-c", launcher], check=True, timeout=HANG_GUARD_S)  # it has exited
         child_pid = int(pid_file.read_text())
-        stat = _stat(child_pid)
-        assert stat is not None, "the child exited with the process that started it"
-        child = child_pid, stat.start
+        child_stat = stat(child_pid)
+        assert child_stat is not None, "the child exited with the process that started it"
+        child = child_pid, child_stat.start
         assert flag.read_text() == "False"
         time.sleep(1.0)  # longer than a polling interval
-        assert _alive(*child), "the child exited when the process that started it did"
+        assert alive(*child), "the child exited when the process that started it did"
     finally:
-        if child is not None and _alive(*child):
+        if child is not None and alive(*child):
             os.kill(child[0], signal.SIGKILL)

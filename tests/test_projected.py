@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_train import make_cfg, run
+from helpers.configs import make_cfg, run
 
 from pgnn import training
 from pgnn.modules import losses

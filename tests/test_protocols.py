@@ -1,20 +1,15 @@
 """Training protocols (conf/protocol): what each sets, and that experiments still override them."""
 
 import pytest
-from hydra import compose, initialize
+from helpers.configs import compose_train
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
 
-def _compose(*overrides, hydra=False):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("train", overrides=list(overrides), return_hydra_config=hydra)
-
-
 def test_paper_is_the_default_and_is_todays_protocol():
-    cfg = _compose()
+    cfg = compose_train()
     assert cfg.protocol.name == "paper"
-    assert OmegaConf.to_container(_compose("protocol=paper")) == OmegaConf.to_container(cfg)
+    assert OmegaConf.to_container(compose_train("protocol=paper")) == OmegaConf.to_container(cfg)
     stopping = cfg.callbacks.early_stopping
     assert (stopping.monitor, stopping.mode, stopping.patience, stopping.min_delta) == ("val/mse", "min", 20, 0.0)
     assert cfg.trainer.max_epochs == 1000
@@ -22,16 +17,16 @@ def test_paper_is_the_default_and_is_todays_protocol():
 
 
 def test_budget_trains_a_fixed_number_of_epochs_and_tests_the_best_checkpoint():
-    cfg = _compose("protocol=budget")
+    cfg = compose_train("protocol=budget")
     assert cfg.protocol.name == "budget" and cfg.callbacks.early_stopping is None
     assert cfg.trainer.max_epochs == 200
     assert (cfg.callbacks.model_checkpoint.monitor, cfg.callbacks.model_checkpoint.mode) == ("val/mse", "min")
-    paper = _compose()
+    paper = compose_train()
     budget, paper = OmegaConf.to_container(cfg), OmegaConf.to_container(paper)
     for plain in (budget, paper):  # nothing else changes
         del plain["protocol"], plain["trainer"]["max_epochs"], plain["callbacks"]["early_stopping"]
     assert budget == paper
-    assert _compose("protocol=budget", "trainer.max_epochs=300").trainer.max_epochs == 300  # the command line wins
+    assert compose_train("protocol=budget", "trainer.max_epochs=300").trainer.max_epochs == 300  # the command line wins
 
 
 @pytest.mark.parametrize(
@@ -40,7 +35,7 @@ def test_budget_trains_a_fixed_number_of_epochs_and_tests_the_best_checkpoint():
 )
 @pytest.mark.parametrize("protocol", ["paper", "budget"])
 def test_every_experiment_composes_with_both_protocols(experiment, protocol):
-    cfg = _compose(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
+    cfg = compose_train(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
     assert cfg.protocol.name == protocol and (cfg.callbacks.early_stopping is None) == (protocol == "budget")
 
 
@@ -51,12 +46,12 @@ def test_an_experiment_applied_last_overrides_the_protocol():
         package="_global_",
         node={"defaults": [{"override /protocol": "budget"}], "trainer": {"max_epochs": 7}},
     )
-    cfg = _compose("experiment=_protocol_override_probe")
+    cfg = compose_train("experiment=_protocol_override_probe")
     assert cfg.protocol.name == "budget" and cfg.callbacks.early_stopping is None and cfg.trainer.max_epochs == 7
 
 
 def test_evaluation_sweeps_protocols_and_folds_into_distinct_job_directories():
-    cfg = _compose("experiment=evaluation", hydra=True)
+    cfg = compose_train("experiment=evaluation", hydra=True)
     params = cfg.hydra.sweeper.params
     assert params.protocol == "paper,budget" and params["data.split_seed"] == "0,1,2,3,4"
     subdir = cfg.hydra.sweep.subdir
@@ -76,7 +71,7 @@ def test_evaluation_sweeps_protocols_and_folds_into_distinct_job_directories():
 )
 def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs, swept):
     for protocol in ("paper", "budget"):
-        cfg = _compose(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
+        cfg = compose_train(f"experiment={experiment}", f"protocol={protocol}", hydra=True)
         count = 1
         for value in cfg.hydra.sweeper.params.values():
             count *= len(str(value).split(","))

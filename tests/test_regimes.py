@@ -1,6 +1,6 @@
 """Contact regimes (conf/regime/*), φ with a tolerance and measured observations.
 
-Every regime passes the data checks of test_data_generation.py on small datasets; the
+Every regime passes the data checks of helpers/dataset_checks.py on small datasets; the
 regime is part of the env config (hash, meta.json, results.json, the report); explicit
 overrides win over it; bad names and values fail with one message and write nothing.
 """
@@ -9,24 +9,20 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import CONF, REPO, compose_generate
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
-from hydra.errors import MissingConfigException
-from test_data_generation import (
+from helpers.configs import compose_generate, compose_train
+from helpers.dataset_checks import (
     check_contact_jacobians_against_finite_differences,
     check_contact_normal_and_free_samples,
     check_labels_reproduce_on_scene_xml,
     check_torque_within_motor_limits,
     start_energy_ratio,
 )
+from helpers.files import leaves_nothing
+from helpers.processes import python_m
+from hydra.errors import MissingConfigException
 
 from pgnn.data import dataset_dir, load_dataset
 from pgnn.errors import ConfigError
@@ -46,10 +42,6 @@ def _env(name: str, regime: str, *overrides: str):
 
 def _load(data_root, name: str, regime: str, *overrides: str):
     return load_dataset(_env(name, regime, *overrides), data_dir=data_root)
-
-
-def _leaves_nothing(root: pathlib.Path) -> bool:
-    return not root.exists() or not [p for p in root.iterdir() if not p.name.startswith(".locks")]
 
 
 # smooth at its own 10 s circles: the same checks in test_data_generation.py
@@ -142,11 +134,7 @@ def test_the_regime_is_in_the_env_config_and_its_hash():
 def test_an_explicit_override_wins_over_the_regime():
     assert compose_generate("regime=fast", "env.period_s=2").env.period_s == 2
     assert compose_generate("regime=friction", "env.plane.condim=1").env.plane.condim == 1
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        cfg = compose(
-            "train",
-            overrides=["scenario=all", "regime=friction", "scenario.envs.flat_vertical.plane.condim=4"],
-        )
+    cfg = compose_train("scenario=all", "regime=friction", "scenario.envs.flat_vertical.plane.condim=4")
     assert cfg.regime.regime == "friction"
     assert {name: env.regime for name, env in cfg.scenario.envs.items()} == dict.fromkeys(ENVS, "friction")
     assert {name: env.plane.condim for name, env in cfg.scenario.envs.items()} == {
@@ -174,37 +162,18 @@ def test_an_explicit_override_wins_over_the_regime():
 def test_bad_noise_levels_and_tolerances_fail_clearly_and_write_nothing(tmp_path, override, message):
     with pytest.raises(ConfigError, match=message):
         load_dataset(compose_generate("regime=noisy", override).env, data_dir=tmp_path)
-    assert _leaves_nothing(tmp_path)
-
-
-def _run(module: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", module, *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
-        timeout=600,
-    )
-
-
-def _compose_train(*overrides: str, hydra: bool = False):
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        cfg = compose("train", overrides=list(overrides), return_hydra_config=hydra)
-    if hydra:
-        HydraConfig().set_config(cfg)
-    return cfg
+    assert leaves_nothing(tmp_path)
 
 
 def test_an_unknown_regime_names_the_key_and_lists_the_choices(tmp_path):
-    done = _run("pgnn.generate", "regime=sticky", f"paths.data_dir={tmp_path}")
+    done = python_m("pgnn.generate", "regime=sticky", f"paths.data_dir={tmp_path}")
     assert done.returncode != 0
     assert "regime/sticky" in done.stderr and "Traceback" not in done.stderr
     for choice in REGIMES:
         assert choice in done.stderr
-    assert _leaves_nothing(tmp_path)
+    assert leaves_nothing(tmp_path)
     with pytest.raises(MissingConfigException, match=r"regime/sticky") as err:  # pgnn.train composes the same way
-        _compose_train("regime=sticky")
+        compose_train("regime=sticky")
     assert all(choice in str(err.value.options) for choice in REGIMES)
 
 
@@ -213,8 +182,8 @@ def test_a_bad_noise_level_in_training_names_the_scenario_key(tmp_path):
 
     key = "scenario.envs.flat_horizontal.observation.q_noise_std"
     with pytest.raises(ConfigError, match=rf"{key}=-1 is invalid"):
-        build_datamodule(_compose_train("regime=noisy", f"{key}=-1", f"paths.data_dir={tmp_path}"))
-    assert _leaves_nothing(tmp_path)
+        build_datamodule(compose_train("regime=noisy", f"{key}=-1", f"paths.data_dir={tmp_path}"))
+    assert leaves_nothing(tmp_path)
 
 
 def test_training_records_the_regime_and_the_report_shows_it(tmp_path, data_root):
@@ -223,7 +192,7 @@ def test_training_records_the_regime_and_the_report_shows_it(tmp_path, data_root
 
     tiny = ["scenario.envs.flat_horizontal.n_trajectories=10"]  # fast: 1 s circles already
     paths = [f"paths.data_dir={data_root}", f"paths.output_dir={tmp_path}", f"output_dir={tmp_path / 'run'}"]
-    cfg = _compose_train("regime=fast", "model=ffnn", "trainer.max_epochs=1", *tiny, *paths, hydra=True)
+    cfg = compose_train("regime=fast", "model=ffnn", "trainer.max_epochs=1", *tiny, *paths, hydra=True)
     results, _ = train(cfg)
     assert results["regime"] == "fast"
     assert json.loads((tmp_path / "run" / "results.json").read_text())["regime"] == "fast"

@@ -19,8 +19,9 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REPO
-from test_statistics import brute_force_wilcoxon
+from helpers.configs import make_cfg
+from helpers.paths import REPO
+from helpers.statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
 from pgnn.reporting.tables import Stat, model_sort_key
@@ -528,8 +529,6 @@ def test_a_cell_shows_mean_and_ci_and_a_single_seed_its_value_alone():
 @pytest.mark.slow  # generates a tiny dataset (~9 s, shared with the other training tests of a session)
 def test_report_reads_what_training_writes(tmp_path, data_dir):
     """Real tiny runs (FFNN and PGNN, one seed, one epoch): the table's cells are their results.json values."""
-    from test_train import make_cfg  # here: the other tests need no training code
-
     from pgnn.training import train
 
     tests = {}

@@ -1,6 +1,6 @@
 """``python -m pgnn.rollouts``: closed-loop rollouts of real tiny runs, written beside their results.json.
 
-Three runs of tests/test_train.py's tiny env (10 one-second trajectories, 1 test trajectory): a
+Three runs of the tiny env (helpers.configs.TINY_ENV: 10 one-second trajectories, 1 test trajectory): a
 2-epoch PGNN (a checkpoint), a 2-epoch ``model=projected`` (a checkpoint whose predictions need
 J_c and M⁻¹J_cᵀu) and ``model=rigid_body`` (a baseline, nothing trained). Each gets
 ``.hydra/config.yaml`` as Hydra writes it for ``python -m pgnn.train``.
@@ -19,9 +19,10 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import REPO
+from helpers.configs import make_cfg
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S
 from omegaconf import OmegaConf, open_dict
-from test_train import make_cfg
 
 from pgnn import rollouts, training
 from pgnn.modules import baselines
@@ -66,7 +67,7 @@ def rolled(sweep) -> subprocess.CompletedProcess:
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_GUARD_S,
     )
 
 

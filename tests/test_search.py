@@ -7,15 +7,16 @@ import subprocess
 import sys
 
 import yaml
-from conftest import REPO
-from test_train import TINY_ENV
+from helpers.configs import TINY_ENV
+from helpers.paths import REPO
+from helpers.processes import HANG_GUARD_S
 
 
 def test_two_optuna_trials_pick_the_lowest_validation_mse(tmp_path, data_dir):
     args = ["-m", "+search=lambda", "hydra.sweeper.n_trials=2", "trainer.max_epochs=1"]
     args += [f"paths.output_dir={tmp_path}", f"paths.data_dir={data_dir}", *TINY_ENV]
     done = subprocess.run(
-        [sys.executable, "-m", "pgnn.train", *args], cwd=REPO, capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "pgnn.train", *args], cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S
     )
     assert done.returncode == 0, done.stderr[-3000:]
     (sweep,) = tmp_path.glob("multirun/lambda_search/*")

@@ -5,7 +5,7 @@ import pathlib
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize
+from helpers.configs import compose_train
 from omegaconf import OmegaConf
 
 import pgnn.data.datamodule as dm_mod
@@ -85,18 +85,13 @@ def test_transfer_split_tests_every_trajectory():
         transfer_split(0, name="env x")
 
 
-def _compose(*overrides):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("train", overrides=list(overrides))
-
-
 def test_same_test_trajectories_across_seeds_and_scenarios():
-    flat = build_datamodule(_compose("scenario=flat", "seed=0"))
-    flat_seed2 = build_datamodule(_compose("scenario=flat", "seed=2"))
-    everything = build_datamodule(_compose("scenario=all"))
-    incline_to_flat = build_datamodule(_compose("scenario=incline_to_flat"))
-    incline = build_datamodule(_compose("scenario=incline"))
-    flat_to_incline = build_datamodule(_compose("scenario=flat_to_incline"))
+    flat = build_datamodule(compose_train("scenario=flat", "seed=0"))
+    flat_seed2 = build_datamodule(compose_train("scenario=flat", "seed=2"))
+    everything = build_datamodule(compose_train("scenario=all"))
+    incline_to_flat = build_datamodule(compose_train("scenario=incline_to_flat"))
+    incline = build_datamodule(compose_train("scenario=incline"))
+    flat_to_incline = build_datamodule(compose_train("scenario=flat_to_incline"))
     ref = flat.splits["flat_horizontal"].test
     for other in (flat_seed2, everything):
         assert np.array_equal(other.splits["flat_horizontal"].test, ref)
@@ -135,7 +130,7 @@ def _fake_dataset(n_traj=10, per_traj=5, offset=0.0):
 def test_statistics_come_from_train_trajectories_only(monkeypatch):
     data = _fake_dataset()
     monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: data)
-    cfg = _compose("scenario=flat", "scenario.envs.flat_horizontal.n_trajectories=10")
+    cfg = compose_train("scenario=flat", "scenario.envs.flat_horizontal.n_trajectories=10")
     dm = build_datamodule(cfg)
     dm.setup()
     split = dm.splits["flat_horizontal"]
@@ -174,17 +169,17 @@ def test_tensor_batches_slice_and_shuffle_per_epoch():
 
 def test_config_checks_reject_a_bad_batch_size_and_the_datamodule_an_unknown_env():
     with pytest.raises(ConfigError, match=r"data\.batch_size = 0"):  # checked once, before the data module is built
-        check_config(_compose("data.batch_size=0"))
-    cfg = _compose()
+        check_config(compose_train("data.batch_size=0"))
+    cfg = compose_train()
     with pytest.raises(ConfigError, match=r"not in scenario\.envs"):
         ContactDataModule(envs=cfg.scenario.envs, train=["moon"], test=["flat_horizontal"])
 
 
 def test_folds_change_only_the_split_seed_and_the_test_trajectories():
-    base = OmegaConf.to_container(_compose("scenario=flat"))
+    base = OmegaConf.to_container(compose_train("scenario=flat"))
     tests = []
     for fold in range(5):
-        cfg = _compose("scenario=flat", f"data.split_seed={fold}")
+        cfg = compose_train("scenario=flat", f"data.split_seed={fold}")
         plain = OmegaConf.to_container(cfg)
         assert plain["data"].pop("split_seed") == fold
         assert plain == {**base, "data": {k: v for k, v in base["data"].items() if k != "split_seed"}}
@@ -200,8 +195,8 @@ def _set_up_beside_flat(monkeypatch, scenario: str):
     monkeypatch.setattr(dm_mod, "load_dataset", lambda env_cfg, **kw: datasets[env_cfg.name])
     tiny = [f"scenario.envs.{env}.n_trajectories=10" for env in datasets]
     modules = (
-        build_datamodule(_compose(f"scenario={scenario}", *tiny)),
-        build_datamodule(_compose("scenario=flat", tiny[0])),
+        build_datamodule(compose_train(f"scenario={scenario}", *tiny)),
+        build_datamodule(compose_train("scenario=flat", tiny[0])),
     )
     for module in modules:
         module.setup()
@@ -229,7 +224,7 @@ def test_largest_radius_holdout_tests_every_circle_of_the_largest_radius(scenari
     from pgnn.sim.circles import sample_circles
     from pgnn.sim.plane import Plane
 
-    cfg = _compose(f"scenario={scenario}")
+    cfg = compose_train(f"scenario={scenario}")
     split = build_datamodule(cfg).splits[env]
     _assert_partition(split, 60)
     # hand-worked: radii cycle by index, so the largest radius is index i % radii_count == largest_index
@@ -247,7 +242,7 @@ def test_largest_radius_holdout_needs_two_radii():
     with pytest.raises(ConfigError, match="at least two distinct radii"):
         largest_radius_trajectories(10, [0.05, 0.05])
     with pytest.raises(ConfigError, match=r"scenario\.holdout"):
-        build_datamodule(_compose("scenario=flat", "+scenario.holdout=smallest"))
+        build_datamodule(compose_train("scenario=flat", "+scenario.holdout=smallest"))
 
 
 def test_train_trajectories_are_nested_subsets_with_the_same_test_set():
@@ -269,7 +264,7 @@ def test_train_trajectories_are_nested_subsets_with_the_same_test_set():
 
 
 def test_train_trajectories_limit_the_trained_envs_only():
-    dm = build_datamodule(_compose("scenario=flat_to_incline", "data.train_trajectories=5"))
+    dm = build_datamodule(compose_train("scenario=flat_to_incline", "data.train_trajectories=5"))
     flat, incline = dm.splits["flat_horizontal"], dm.splits["incline_horizontal"]
     assert len(flat.train) + len(flat.val) == 5 and len(flat.test) == 6
     assert np.array_equal(incline.test, np.arange(60))  # the transfer target keeps every trajectory

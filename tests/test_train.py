@@ -2,48 +2,19 @@
 
 import json
 import os
-import pathlib
 import subprocess
 import sys
 
 import pytest
 import torch
-from hydra import compose, initialize
-from hydra.core.hydra_config import HydraConfig
+from helpers.configs import TINY_ENV, compose_train, run
+from helpers.processes import HANG_GUARD_S
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from pgnn import training
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
 from pgnn.modules.dynamics_module import DynamicsModule
-
-REPO = pathlib.Path(__file__).resolve().parents[1]
-# 10 one-second trajectories (100 samples each): 7 train, 2 val, 1 test trajectory
-TINY_ENV = ["scenario.envs.flat_horizontal.n_trajectories=10", "scenario.envs.flat_horizontal.period_s=1"]
-
-
-def make_cfg(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str, tiny: tuple[str, ...] = tuple(TINY_ENV)):
-    """The train config of a tiny 2-epoch run into ``out`` (``tiny``: the overrides that make the data small)."""
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(
-            "train",
-            overrides=[
-                f"paths.data_dir={data_dir}",
-                f"paths.output_dir={out}",
-                f"output_dir={out}",
-                "trainer.max_epochs=2",
-                *tiny,
-                *overrides,
-            ],
-            return_hydra_config=True,
-        )
-    HydraConfig().set_config(cfg)
-    return cfg
-
-
-def run(out, data_dir, *overrides):
-    return training.train(make_cfg(out, data_dir, *overrides))
 
 
 @pytest.fixture(scope="module")
@@ -155,11 +126,8 @@ def test_bad_config_fails_before_training(tmp_path, override, key):
 
 @pytest.mark.parametrize("override", ["scenario=moon", "model=transformer", "lambda_schedule=lukewarm"])
 def test_unknown_group_choice_lists_the_options(override):
-    with (
-        pytest.raises((ConfigCompositionException, MissingConfigException), match="Available options"),
-        initialize(version_base="1.3", config_path="../conf"),
-    ):
-        compose("train", overrides=[override])
+    with pytest.raises((ConfigCompositionException, MissingConfigException), match="Available options"):
+        compose_train(override)
 
 
 def test_non_finite_loss_stops_with_epoch_and_step(tmp_path, data_dir, monkeypatch):
@@ -177,7 +145,7 @@ def _python_m(args, tmp_path, data_dir):
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_GUARD_S,
     )
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from test_train import run
+from helpers.configs import run
 
 
 def _metrics(results: dict) -> tuple:
