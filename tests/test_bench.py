@@ -11,6 +11,7 @@ from helpers.paths import REPO
 from helpers.processes import python_m
 
 
+@pytest.mark.slow  # the quick benchmark: compiles, trains, generates and sweeps (~5 min on 2 idle cores)
 def test_quick_benchmark_writes_every_figure(tmp_path):
     out = tmp_path / "bench.json"
     # MUJOCO_GL=osmesa as a headless user exports it: with OSMesa loaded, triton's import used to segfault

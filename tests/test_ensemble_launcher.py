@@ -77,6 +77,7 @@ def _hydra_yaml(path, sweep) -> dict:
     return hydra
 
 
+@pytest.mark.slow  # real multiruns (twin_sweeps)
 def test_jobs_get_the_directories_configs_logs_and_results_the_basic_launcher_gives(twin_sweeps):
     basic, ensemble = twin_sweeps["basic"], twin_sweeps["ensemble"]
     jobs = _job_dirs(basic)
@@ -116,6 +117,7 @@ def test_jobs_get_the_directories_configs_logs_and_results_the_basic_launcher_gi
     assert sweep.finished_jobs == sweep.expected_jobs == 4 and not sweep.unfinished and not sweep.skipped
 
 
+@pytest.mark.slow  # real multiruns (twin_sweeps, then a rerun)
 def test_a_rerun_leaves_finished_jobs_alone_and_resumes_an_interrupted_one(twin_sweeps, data_dir):
     ensemble = twin_sweeps["ensemble"]
     interrupted = ensemble / "flat/pgnn/constant/seed1_job3"
@@ -133,6 +135,7 @@ def test_a_rerun_leaves_finished_jobs_alone_and_resumes_an_interrupted_one(twin_
     assert member["dir"] == "flat/pgnn/constant/seed1_job3" and member["status"] == "COMPLETED"
 
 
+@pytest.mark.slow  # a real multirun (submitit groups)
 def test_jobs_are_grouped_by_what_they_share_and_a_failing_job_fails_alone(tmp_path, data_dir):
     # batch size is shared by a group's members, λ is not; λ = 1e300 makes the loss infinite, -1 is rejected.
     # The groups run as submitit jobs (its local executor: one process per group, at once).
@@ -207,6 +210,7 @@ def test_each_job_config_is_resolvable_alone_and_keeps_its_plain_interpolations(
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="walks /proc")
+@pytest.mark.slow  # a real multirun
 def test_group_workers_stop_training_when_the_launcher_is_killed(tmp_path, data_dir):
     out = tmp_path / "out"
     args = ["data.batch_size=16,32", "hydra/launcher=ensemble", "hydra.launcher.n_jobs=2"]

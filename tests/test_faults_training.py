@@ -66,6 +66,7 @@ def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_pat
     assert resumed["best_epoch"] == reference["best_epoch"] and resumed["epochs_run"] == reference["epochs_run"]
 
 
+@pytest.mark.slow  # a real multirun, killed and run again
 def test_sweep_killed_halfway_reruns_only_unfinished_jobs(tmp_path, data_dir):
     sweep = tmp_path / "sweep"
     cmd = _train_cmd(

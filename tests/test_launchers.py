@@ -36,6 +36,7 @@ def _seeds(paths) -> list[int]:
     return sorted(json.loads(p.read_text())["seed"] for p in paths)
 
 
+@pytest.mark.slow  # a real multirun
 def test_joblib_runs_two_jobs_in_parallel_into_one_sweep_and_generates_the_data_once(tmp_path):
     data = tmp_path / "fresh-data"  # nothing cached: both jobs need the same dataset at once
     # workers=2: a loky worker generates with spawn workers (failed: "cannot find context for 'loky'")
@@ -47,6 +48,7 @@ def test_joblib_runs_two_jobs_in_parallel_into_one_sweep_and_generates_the_data_
     assert len([d for d in data.iterdir() if not d.name.startswith(".")]) == 1
 
 
+@pytest.mark.slow  # a real multirun
 def test_submitit_local_runs_two_jobs(tmp_path, data_dir):
     done = _multirun(
         tmp_path,
@@ -59,6 +61,7 @@ def test_submitit_local_runs_two_jobs(tmp_path, data_dir):
     assert _seeds(tmp_path.glob("multirun/*/flat/pgnn/constant/seed*_job*/results.json")) == [0, 1]
 
 
+@pytest.mark.slow  # a real multirun
 def test_experiment_sweep_layout_names_jobs_by_their_overrides(tmp_path, data_dir):
     tiny_incline = [o.replace("flat_horizontal", "incline_horizontal") for o in TINY_ENV]
     done = _multirun(

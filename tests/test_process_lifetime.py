@@ -52,6 +52,7 @@ def test_generation_workers_and_resource_tracker_exit_when_the_main_process_is_k
         assert not list(data.glob("flat_horizontal-*/meta.json")), "killed too late: the dataset was complete"
 
 
+@pytest.mark.slow  # a real joblib sweep
 def test_joblib_sweep_workers_stop_training_when_the_main_process_is_killed(tmp_path, data_dir):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "pgnn.train", "-m", "scenario=flat", "seed=0,1", "hydra/launcher=joblib"]

@@ -526,7 +526,6 @@ def test_a_cell_shows_mean_and_ci_and_a_single_seed_its_value_alone():
     assert Stat.of([None]).format() == "—"
 
 
-@pytest.mark.slow  # generates a tiny dataset (~9 s, shared with the other training tests of a session)
 def test_report_reads_what_training_writes(tmp_path, data_dir):
     """Real tiny runs (FFNN and PGNN, one seed, one epoch): the table's cells are their results.json values."""
     from pgnn.training import train

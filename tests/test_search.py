@@ -6,12 +6,14 @@ import json
 import subprocess
 import sys
 
+import pytest
 import yaml
 from helpers.configs import TINY_ENV
 from helpers.paths import REPO
 from helpers.processes import HANG_GUARD_S
 
 
+@pytest.mark.slow  # a real Optuna search (a multirun)
 def test_two_optuna_trials_pick_the_lowest_validation_mse(tmp_path, data_dir):
     args = ["-m", "+search=lambda", "hydra.sweeper.n_trials=2", "trainer.max_epochs=1"]
     args += [f"paths.output_dir={tmp_path}", f"paths.data_dir={data_dir}", *TINY_ENV]

@@ -155,6 +155,7 @@ def test_bad_config_on_the_command_line_is_one_message(tmp_path, data_dir):
     assert "data.batch_size = 0 is invalid" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # a real multirun
 def test_multirun_of_two_jobs(tmp_path, data_dir):
     args = ["-m", "seed=0,1", f"paths.data_dir={data_dir}", f"paths.output_dir={tmp_path}", "trainer.max_epochs=1"]
     proc = _python_m([*args, *TINY_ENV], tmp_path, data_dir)
