@@ -143,7 +143,9 @@ def _sweep_overrides(args: argparse.Namespace, data_dir: pathlib.Path, sizes: di
                 f"scenario.envs.{env}.n_trajectories={sizes['trajectories']}",
                 f"scenario.envs.{env}.period_s={sizes['period_s']}",
             ]
-        overrides.append("seed=0")
+        # The sweep section times launchers, not the step: on tiny data each job's compile would be most of
+        # the work (the --quick check in tests shrinks its work, not its timeout).
+        overrides += ["seed=0", "trainer.compile=false"]
     else:  # the paper's 3 seeds (the experiments default to 10): the sizes the README's figures were measured at
         overrides.append("seed=0,1,2")
     return overrides
