@@ -33,7 +33,7 @@ class JobPlan:
         group_key: ``member_group_key``: jobs with equal keys can train as one group.
         config_hash: ``run_config_hash``: names the job's result.
         finished: The results of a run already finished in the job's directory with this config, else None.
-        error: What ``check_config`` and the λ schedule reject in the config, else None.
+        error: What ``check_config`` and the λ schedule reject (a finished job is not checked), else None.
     """
 
     group_key: str
@@ -45,18 +45,15 @@ class JobPlan:
 def plan_job(cfg: DictConfig) -> JobPlan:
     """The job of ``cfg`` (its ``output_dir`` resolvable): its group, its hash, a finished result, a config error."""
     config_hash = run_config_hash(cfg)
+    finished = RunDir(pathlib.Path(cfg.output_dir)).finished_results(config_hash)
     error = None
-    try:
-        check_config(cfg)
-        build_schedule(cfg)
-    except ConfigError as err:
-        error = err
-    return JobPlan(
-        group_key=member_group_key(cfg),
-        config_hash=config_hash,
-        finished=RunDir(pathlib.Path(cfg.output_dir)).finished_results(config_hash),
-        error=error,
-    )
+    if finished is None:  # a finished job is not run again: its config needs no check
+        try:
+            check_config(cfg)
+            build_schedule(cfg)
+        except ConfigError as err:
+            error = err
+    return JobPlan(group_key=member_group_key(cfg), config_hash=config_hash, finished=finished, error=error)
 
 
 def on_job_failed(cfg: DictConfig) -> None:
