@@ -4,11 +4,16 @@ A new schedule is one small class here with ``__call__(epoch) -> float`` and one
 ``conf/lambda_schedule/`` whose ``_target_`` points at it. ``pgnn.callbacks.lambda_schedule.LambdaSchedules``
 applies the schedules each epoch; an adaptive rule's ``update`` is applied by the member step itself
 (``pgnn.modules.member_step``, ``pgnn.modules.member_group``).
+
+The constructors' errors name the config key, ``lambda_schedule.<parameter>``, and the value as given;
+``pgnn.training.checks.build_schedule`` names the key the user set instead where the parameter is an
+interpolation (``value: ${lambda_imp}`` names ``lambda_imp``).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -17,17 +22,24 @@ from torch import Tensor
 from pgnn.errors import ConfigError
 
 
+def _float(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ConfigError(f"lambda_schedule.{name} = {value!r} is invalid: must be a number")
+    return float(value)
+
+
 def _check_non_negative(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < 0:
-        raise ConfigError(f"lambda_schedule.{name} = {value} is invalid: must be a finite number >= 0")
-    return value
+    number = _float(name, value)
+    if not math.isfinite(number) or number < 0:
+        raise ConfigError(f"lambda_schedule.{name} = {value!r} is invalid: must be a finite number >= 0")
+    return number
 
 
 def _check_count(name: str, value: int) -> int:
-    if int(value) != value or value < 0:
-        raise ConfigError(f"lambda_schedule.{name} = {value} is invalid: must be an integer >= 0 (epochs)")
-    return int(value)
+    number = _float(name, value)
+    if not number.is_integer() or number < 0:
+        raise ConfigError(f"lambda_schedule.{name} = {value!r} is invalid: must be an integer >= 0 (epochs)")
+    return int(number)
 
 
 class Constant:
@@ -46,11 +58,13 @@ class Warm:
     def __init__(self, *, start: float = 500.0, floor: float = 50.0, gamma: float = 0.9) -> None:
         self.start = _check_non_negative("start", start)
         self.floor = _check_non_negative("floor", floor)
-        self.gamma = float(gamma)
+        self.gamma = _float("gamma", gamma)
         if not 0 < self.gamma <= 1:
-            raise ConfigError(f"lambda_schedule.gamma = {gamma} is invalid: must be in (0, 1]")
+            raise ConfigError(f"lambda_schedule.gamma = {gamma!r} is invalid: must be in (0, 1]")
         if self.floor > self.start:
-            raise ConfigError(f"lambda_schedule.floor = {floor} is invalid: must be <= lambda_schedule.start = {start}")
+            raise ConfigError(
+                f"lambda_schedule.floor = {floor!r} is invalid: must be <= lambda_schedule.start = {start!r}"
+            )
 
     def __call__(self, epoch: int) -> float:
         return max(self.floor, self.start * self.gamma**epoch)
@@ -89,12 +103,12 @@ class Annealing:
 
     def __init__(self, *, start: float = 50.0, alpha: float = 0.1, update_every: int = 100) -> None:
         self.start = _check_non_negative("start", start)
-        self.alpha = float(alpha)
+        self.alpha = _float("alpha", alpha)
         if not 0 < self.alpha <= 1:
-            raise ConfigError(f"lambda_schedule.alpha = {alpha} is invalid: must be in (0, 1]")
+            raise ConfigError(f"lambda_schedule.alpha = {alpha!r} is invalid: must be in (0, 1]")
         self.update_every = _check_count("update_every", update_every)
         if self.update_every < 1:
-            raise ConfigError(f"lambda_schedule.update_every = {update_every} is invalid: must be >= 1")
+            raise ConfigError(f"lambda_schedule.update_every = {update_every!r} is invalid: must be >= 1")
 
     def __call__(self, epoch: int) -> float:
         return self.start
@@ -128,14 +142,14 @@ class ReLoBRaLo:
         self, *, start: float = 50.0, alpha: float = 0.999, temperature: float = 0.1, expected_rho: float = 0.99
     ) -> None:
         self.start = _check_non_negative("start", start)
-        self.alpha = float(alpha)
-        self.temperature = float(temperature)
-        self.expected_rho = float(expected_rho)
-        for name, value in (("alpha", self.alpha), ("expected_rho", self.expected_rho)):
+        self.alpha = _float("alpha", alpha)
+        self.temperature = _float("temperature", temperature)
+        self.expected_rho = _float("expected_rho", expected_rho)
+        for name, value in (("alpha", alpha), ("expected_rho", expected_rho)):
             if not 0 <= value <= 1:
-                raise ConfigError(f"lambda_schedule.{name} = {value} is invalid: must be in [0, 1]")
+                raise ConfigError(f"lambda_schedule.{name} = {value!r} is invalid: must be in [0, 1]")
         if not self.temperature > 0:
-            raise ConfigError(f"lambda_schedule.temperature = {temperature} is invalid: must be > 0")
+            raise ConfigError(f"lambda_schedule.temperature = {temperature!r} is invalid: must be > 0")
 
     def __call__(self, epoch: int) -> float:
         return self.start
