@@ -9,6 +9,8 @@ loaded, and the precision once Lightning has parsed it.
 from __future__ import annotations
 
 import functools
+import itertools
+import re
 from typing import Any
 
 import hydra
@@ -88,20 +90,55 @@ def schedule_params(cfg: DictConfig) -> dict[str, Any]:
 
 
 def build_schedule(cfg: DictConfig) -> Any:
-    """Instantiate the λ schedule; its constructor validates the parameters (ConfigError, unwrapped)."""
+    """Instantiate the λ schedule; its constructor validates the parameters.
+
+    Raises:
+        ConfigError: the constructor's, naming the key the user set: ``lambda_imp`` where the parameter is
+            ``${lambda_imp}`` (``conf/lambda_schedule/*.yaml``), ``lambda_schedule.<parameter>`` where it was set.
+    """
     try:
         return hydra.utils.instantiate(schedule_params(cfg))
     except InstantiationException as err:
-        if isinstance(err.__cause__, ConfigError):
-            raise err.__cause__ from None
-        raise
+        if isinstance(err.__cause__, ConfigError):  # lambda_rules names lambda_schedule.<parameter>
+            message = re.sub(r"\blambda_schedule\.\w+", lambda key: key_set(cfg, key.group(0)), str(err.__cause__))
+            raise ConfigError(message) from None
+        raise ConfigError(f"lambda_schedule cannot be built: {' '.join(str(err).split())}") from None
+
+
+_PLAIN_INTERPOLATION = re.compile(r"\$\{([A-Za-z_][\w.]*)\}")
+
+
+def key_set(cfg: DictConfig, key: str) -> str:
+    """The key the user set to give ``key`` its value: ``key``, or the key it interpolates, followed.
+
+    ``lambda_schedule.value`` is ``${lambda_imp}`` in ``conf/lambda_schedule/constant.yaml``: a user who
+    typed ``lambda_imp=-5`` set ``lambda_imp``; one who typed ``lambda_schedule.value=-5`` replaced the
+    interpolation, so that key is the one set. Only plain ``${a.b}`` references are followed.
+    """
+    for _ in range(16):  # a chain of references (OmegaConf itself refuses a cycle)
+        parent, _, leaf = key.rpartition(".")
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        raw = OmegaConf.to_container(node, resolve=False).get(leaf) if isinstance(node, DictConfig) else None
+        match = _PLAIN_INTERPOLATION.fullmatch(raw) if isinstance(raw, str) else None
+        if match is None:
+            return key
+        key = match.group(1)
+    return key
+
+
+# The Adam options the member step reads (lr, betas, eps) or that only choose how torch would run it.
+_ADAM_OPTIONS = ("lr", "betas", "eps", "foreach", "capturable", "fused")
 
 
 def adam_settings(cfg: DictConfig) -> AdamSettings:
     """``model.optimizer`` as the member step's Adam settings.
 
+    The member step implements Adam itself, so ``torch.optim.Adam``'s argument checks are run here on
+    the options as given: what torch refuses (lr < 0, eps < 0, betas outside [0, 1), ...) is refused.
+
     Raises:
-        ConfigError: another optimiser, or an Adam option the member step does not implement.
+        ConfigError: another optimiser, a value torch.optim.Adam refuses (naming the key set), or an Adam
+            option the member step does not implement.
     """
     try:
         factory = hydra.utils.instantiate(cfg.model.optimizer)
@@ -114,14 +151,45 @@ def adam_settings(cfg: DictConfig) -> AdamSettings:
             "torch.optim.Adam only"
         )
     options = dict(factory.keywords) if isinstance(factory, functools.partial) else {}
+    unknown = set(options) - set(_ADAM_OPTIONS) - set(ADAM_FIXED)
+    if unknown:
+        raise ConfigError(f"model.optimizer: {sorted(unknown)} are not supported (lr, betas, eps are)")
+    _refuse_what_torch_refuses(cfg, options)
     for key, default in ADAM_FIXED.items():
         if options.pop(key, default) != default:
             raise ConfigError(f"model.optimizer.{key} = {cfg.model.optimizer[key]!r} is invalid: only {default!r}")
-    unknown = set(options) - {"lr", "betas", "eps", "foreach", "capturable", "fused"}
-    if unknown:
-        raise ConfigError(f"model.optimizer: {sorted(unknown)} are not supported (lr, betas, eps are)")
     betas = tuple(float(b) for b in options.get("betas", (0.9, 0.999)))
     return AdamSettings(lr=float(options.get("lr", 1e-3)), betas=betas, eps=float(options.get("eps", 1e-8)))
+
+
+def _torch_refusal(options: dict[str, Any]) -> str | None:
+    """What ``torch.optim.Adam(params, **options)`` raises (its argument checks), or None where it accepts them."""
+    try:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], **options)
+    except Exception as err:  # ValueError for a bad value; RuntimeError, TypeError, IndexError for some others
+        return str(err)
+    return None
+
+
+def _refuse_what_torch_refuses(cfg: DictConfig, options: dict[str, Any]) -> None:
+    """One ConfigError naming the option torch.optim.Adam refuses (or the two it refuses together)."""
+    refusal = _torch_refusal(options)
+    if refusal is None:
+        return
+    for size in (1, 2):  # one value torch refuses alone (lr < 0), or a pair (a Tensor lr with foreach=True)
+        for keys in itertools.combinations(options, size):
+            reason = _torch_refusal({key: options[key] for key in keys})
+            if reason is not None:
+                named = " with ".join(
+                    f"{key_set(cfg, f'model.optimizer.{k}')} = {cfg.model.optimizer[k]}" for k in keys
+                )
+                verb = (
+                    "is invalid: torch.optim.Adam refuses it"
+                    if size == 1
+                    else "are invalid: torch.optim.Adam refuses the two"
+                )
+                raise ConfigError(f"{named} {verb} ({reason})")
+    raise ConfigError(f"model.optimizer = {options} is invalid: torch.optim.Adam refuses it ({refusal})")
 
 
 def check_net_fits_data(cfg: DictConfig, datamodule: ContactDataModule) -> None:
