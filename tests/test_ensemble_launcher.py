@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 
 from hydra_plugins.pgnn_ensemble_launcher._grouping import Job, heaviest_first, make_groups
 from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE
-from hydra_plugins.pgnn_ensemble_launcher._worker import standalone_config
+from hydra_plugins.pgnn_ensemble_launcher._worker import PGNN_TASK, standalone_config
 from pgnn import report
 from pgnn.reporting.collect import collect
 
@@ -167,7 +167,7 @@ def test_jobs_are_grouped_by_what_they_share_and_a_failing_job_fails_alone(tmp_p
     rejected = launch["not_started"]
     assert [job["overrides"][-1] for job in rejected] == ["lambda_imp=-1"] * 2
     for job in rejected:
-        assert job["status"] == "FAILED" and "lambda_schedule.value = -1.0 is invalid" in job["error"]
+        assert job["status"] == "FAILED" and "lambda_imp = -1 is invalid" in job["error"]
         assert not (sweep / job["dir"]).exists()
     assert list((sweep / ".submitit").iterdir())  # submitit's own files: the groups' pickles and logs
 
@@ -234,3 +234,74 @@ def test_groups_start_heaviest_first():
     groups = heaviest_first(make_groups(jobs, max_members=128), lambda g: work[g.jobs[0].group_key[0]])
     assert [[job.num for job in g.jobs] for g in groups] == [list(range(6, 12)), list(range(6)), list(range(12, 18))]
     assert [g.number for g in groups] == [0, 1, 2]
+
+
+def _sweep_hydra_test_app(task_function, sweep_dir, *overrides: str) -> list:
+    """A multirun of Hydra's own test app (``hydra.test_utils``' ``compose`` config: foo, bar) with
+    ``task_function``, as Hydra's test runner starts one; its JobReturns."""
+    from hydra._internal.hydra import Hydra
+    from hydra.core.global_hydra import GlobalHydra
+
+    hydra_app = Hydra.create_main_hydra_file_or_module(
+        calling_file=None, calling_module="hydra.test_utils.a_module", config_path="configs", job_name="a_module"
+    )
+    try:
+        (returns,) = hydra_app.multirun(
+            config_name="compose",
+            task_function=task_function,
+            overrides=["+a=0,1", "hydra.job.chdir=false", f"hydra.sweep.dir={sweep_dir}", *overrides],
+        )
+    finally:
+        GlobalHydra().clear()
+    return returns
+
+
+def _foo_plus_a(cfg):
+    return cfg.foo + cfg.a
+
+
+def _named_as_pgnn_train(cfg):  # what the launcher takes for pgnn.train's task function
+    return cfg.foo + cfg.a
+
+
+_named_as_pgnn_train.__module__, _named_as_pgnn_train.__qualname__ = PGNN_TASK
+
+
+@pytest.mark.usefixtures("hydra_restore_singletons")
+@pytest.mark.parametrize(
+    ("task_function", "why"),
+    [
+        (_foo_plus_a, "the task function is test_ensemble_launcher._foo_plus_a, not pgnn.train.main"),
+        (_named_as_pgnn_train, "pgnn.training.plan_job cannot read its config (ConfigAttributeError: Key 'output_dir'"),
+    ],
+    ids=["another task function", "not a pgnn training config"],
+)
+def test_jobs_it_cannot_stack_run_one_at_a_time_as_the_basic_launcher_runs_them(tmp_path, capsys, task_function, why):
+    basic = _sweep_hydra_test_app(task_function, tmp_path / "basic", "hydra/launcher=basic")
+    ensemble = _sweep_hydra_test_app(task_function, tmp_path / "ensemble", "hydra/launcher=ensemble")
+    console = capsys.readouterr().out
+
+    assert [r.return_value for r in ensemble] == [r.return_value for r in basic] == [10, 11]
+    for ours, theirs in zip(ensemble, basic, strict=True):
+        assert (ours.status, ours.overrides, ours.cfg, ours.task_name, ours.working_dir) == (
+            theirs.status,
+            theirs.overrides,
+            theirs.cfg,
+            theirs.task_name,
+            theirs.working_dir,  # run_job: not changed (hydra.job.chdir=false)
+        )
+    for job in ("0", "1"):
+        for name in ("config.yaml", "overrides.yaml"):
+            ours, theirs = (tmp_path / s / job / ".hydra" / name for s in ("ensemble", "basic"))
+            assert ours.read_text() == theirs.read_text()
+        assert (tmp_path / "ensemble" / job / "a_module.log").is_file()  # run_job's job logging
+    said = [line for line in console.splitlines() if why in line]
+    if task_function is _foo_plus_a:
+        assert len(said) == 1  # one line for the launch
+        assert not (tmp_path / "ensemble" / MANIFEST_FILE).exists()  # as the basic launcher: nothing of its own
+    else:
+        assert len(said) == 2  # each job's line says why it runs alone
+        (launch,) = _launches(tmp_path / "ensemble")
+        assert launch["groups"] == [] and launch["not_started"] == []
+        assert [(j["dir"], j["status"]) for j in launch["one_at_a_time"]] == [("0", "COMPLETED"), ("1", "COMPLETED")]
+        assert all(j["why"].startswith(why) for j in launch["one_at_a_time"])

@@ -1,7 +1,8 @@
 """pgnn's ensemble launcher: ``python -m pgnn.train -m ... hydra/launcher=ensemble``.
 
 Jobs of a sweep that may train together (equal ``pgnn.training.plan_job(cfg).group_key``) are trained
-as the members of one group, each group in one process.
+as the members of one group, each group in one process; jobs it cannot stack (another task function,
+``hydra.job.chdir=true``, a config ``plan_job`` cannot read) run one at a time, as Hydra's basic launcher runs them.
 
 - ``ensemble_launcher``: the Launcher plugin and its config (``hydra/launcher=ensemble``).
 - ``_grouping``: which jobs train together; groups ordered heaviest first.

@@ -19,9 +19,10 @@ class Job:
     num: int
     config: DictConfig  # the full config; hydra.runtime.output_dir set as run_job sets it
     template: JobReturn  # cfg, hydra_cfg, overrides ... as run_job fills them, without a status
-    group_key: tuple[str, str]  # (pgnn's member group key, the process-wide hydra settings)
+    group_key: tuple[str, str] | None  # (pgnn's member group key, the process-wide hydra settings)
     finished: dict | None  # results of an earlier run of this config in its directory
     error: Exception | None  # rejected by pgnn's config checks
+    alone: str | None = None  # why it is not stacked: it runs by itself, as Hydra's basic launcher runs it
 
 
 @dataclass

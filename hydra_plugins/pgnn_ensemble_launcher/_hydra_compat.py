@@ -3,7 +3,8 @@
 The plugin API (``Launcher``, ``HydraContext``, ``JobReturn``) does not cover what the launcher repeats of
 ``BasicLauncher.launch`` and ``hydra.core.utils.run_job``: one process runs several jobs, so it does for
 each what those do for one. Each function names the Hydra code it mirrors; on a Hydra upgrade compare
-them with ``hydra/_internal/core_plugins/basic_launcher.py`` and ``hydra/core/utils.py``.
+them with ``hydra/_internal/core_plugins/basic_launcher.py`` and ``hydra/core/utils.py``. Jobs the
+launcher does not stack are run by ``run_job`` itself (``run_job_here``), as ``BasicLauncher`` runs them.
 """
 
 import contextlib
@@ -12,6 +13,7 @@ import pathlib
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from hydra import version
 from hydra._internal.callbacks import Callbacks
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import (
@@ -21,9 +23,10 @@ from hydra.core.utils import (
     configure_log,
     env_override,
     filter_overrides,
+    run_job,
     setup_globals,
 )
-from hydra.types import HydraContext
+from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 
@@ -40,6 +43,31 @@ def compose_job(hydra_context: HydraContext, config: DictConfig, overrides: Sequ
         job_config.hydra.job.id = num
         job_config.hydra.job.num = num
     return job_config
+
+
+def job_changes_dir(config: DictConfig) -> bool:
+    """Whether ``run_job`` would change into the job's directory: ``hydra.job.chdir``, or when it is null
+    the default of the app's ``version_base`` (``True`` before 1.2), as ``run_job`` decides it."""
+    chdir = OmegaConf.select(config, "hydra.job.chdir")
+    if chdir is None:
+        return not version.base_at_least("1.2")
+    return bool(chdir)
+
+
+def run_job_here(
+    hydra_context: HydraContext, task_function: TaskFunction, launch_config: DictConfig, job_config: DictConfig
+) -> JobReturn:
+    """One job run in this process exactly as ``BasicLauncher.launch`` runs it: ``run_job`` (output dir,
+    ``.hydra`` files, chdir, job logging, callbacks, the task), then Hydra's own logging set up again."""
+    ret = run_job(
+        hydra_context=hydra_context,
+        task_function=task_function,
+        config=job_config,
+        job_dir_key="hydra.sweep.dir",
+        job_subdir_key="hydra.sweep.subdir",
+    )
+    configure_log(launch_config.hydra.hydra_logging, launch_config.hydra.verbose)
+    return ret
 
 
 @contextlib.contextmanager
@@ -60,7 +88,12 @@ def job_hydra_config(config: DictConfig) -> Iterator[None]:
 
 def shown_overrides(config: DictConfig) -> list[str]:
     """A job's overrides as ``BasicLauncher.launch`` logs them (``filter_overrides``: no hydra.* ones)."""
-    return list(filter_overrides(config.hydra.overrides.task))
+    return shown(config.hydra.overrides.task)
+
+
+def shown(overrides: Sequence[str]) -> list[str]:
+    """Overrides as ``BasicLauncher.launch`` logs them before it composes the job (no hydra.* ones)."""
+    return list(filter_overrides(list(overrides)))
 
 
 def start_worker(job_name: str) -> None:

@@ -1,4 +1,8 @@
-"""``<sweep dir>/ensemble_groups.json``: every launch's groups, their members' directories and statuses."""
+"""``<sweep dir>/ensemble_groups.json``: every launch's groups, their members' directories and statuses.
+
+A launch whose jobs all run one at a time (another task function, ``hydra.job.chdir=true``) writes none,
+as Hydra's basic launcher would not.
+"""
 
 import datetime
 import json
@@ -32,14 +36,19 @@ class Manifest:
         from pgnn.atomic import write_json_atomic
 
         grouped = {job.num for group in self.groups for job in group.jobs}
+        alone = [job for job in self.jobs if job.alone is not None]
         launch = {
             **self.launch,
             "groups": [
                 {"group": g.number, "key": g.jobs[0].group_key[0], "members": [self._entry(j, returns) for j in g.jobs]}
                 for g in self.groups
             ],
-            "not_started": [self._entry(job, returns) for job in self.jobs if job.num not in grouped],
+            "not_started": [
+                self._entry(job, returns) for job in self.jobs if job.num not in grouped and job.alone is None
+            ],
         }
+        if alone:  # jobs the launcher could not stack, run one at a time in the launcher's process
+            launch["one_at_a_time"] = [{**self._entry(job, returns), "why": job.alone} for job in alone]
         write_json_atomic(self.path, {"launches": [*self.earlier, launch]})
 
     def _entry(self, job: Job, returns: dict[int, JobReturn]) -> dict[str, Any]:

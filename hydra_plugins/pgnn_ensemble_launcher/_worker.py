@@ -26,6 +26,23 @@ from ._hydra_compat import (
 log = logging.getLogger("hydra_plugins.pgnn_ensemble_launcher.ensemble_launcher")
 
 
+# The task function whose jobs the launcher stacks: ``pgnn.train.main`` (``python -m pgnn.train``).
+PGNN_TASK = ("pgnn.train", "main")
+
+
+def task_function_name(function: Callable) -> tuple[str, str] | None:
+    """``(module, qualified name)`` that ``function`` is imported by; None for a callable without one (an object).
+
+    Under ``python -m pgnn.train`` the function's module is ``__main__``: its real name is ``pgnn.train``.
+    """
+    module, qualname = getattr(function, "__module__", None), getattr(function, "__qualname__", None)
+    if not isinstance(module, str) or not isinstance(qualname, str):
+        return None
+    if module == "__main__" and getattr(sys.modules["__main__"], "__spec__", None) is not None:
+        module = sys.modules["__main__"].__spec__.name  # python -m pgnn.train: pgnn.train
+    return module, qualname
+
+
 class TaskFunctionByName:
     """The task function Hydra gave the launcher, carried to the worker by its qualified name.
 
@@ -35,10 +52,9 @@ class TaskFunctionByName:
     """
 
     def __init__(self, function: Callable) -> None:
-        module = function.__module__
-        if module == "__main__" and getattr(sys.modules["__main__"], "__spec__", None) is not None:
-            module = sys.modules["__main__"].__spec__.name  # python -m pgnn.train: pgnn.train
-        self.module, self.qualname = module, function.__qualname__
+        name = task_function_name(function)
+        assert name is not None, "only pgnn.train's task function is run in a worker"
+        self.module, self.qualname = name
 
     def resolve(self) -> Callable:
         """The task function itself, in this process."""
@@ -164,7 +180,7 @@ def job_return(config: DictConfig) -> JobReturn:
         overrides=list(OmegaConf.to_container(config.hydra.overrides.task)),
         cfg=task_cfg,
         hydra_cfg=hydra_cfg,
-        working_dir=os.getcwd(),  # Hydra does not chdir (hydra.job.chdir=true is refused)
+        working_dir=os.getcwd(),  # not changed: jobs with hydra.job.chdir=true are not stacked
         task_name=str(config.hydra.job.name),
     )
 

@@ -25,9 +25,19 @@ fails alone: the group's members are then trained one by one, so the finished on
 the others resume or start. Each failed job is a FAILED ``JobReturn`` (the other jobs and groups go
 on), and Hydra reports the first one once every group is done.
 
-Only ``python -m pgnn.train`` is launched this way (the worker calls ``pgnn.training.train_group``;
-the task function only reaches ``hydra.callbacks``); ``hydra.job.chdir=true`` is refused, as one
-process holds several jobs. What the launcher repeats of Hydra's internals is in ``_hydra_compat``.
+Only ``pgnn.train``'s jobs are stacked (the worker calls ``pgnn.training.train_group``; the task
+function only reaches ``hydra.callbacks``). Any other job runs one at a time in the launcher's process
+through ``hydra.core.utils.run_job``, exactly as Hydra's basic launcher runs it (same returns, output
+dirs, ``.hydra`` files, logging and working directory), and one log line says why it is not stacked:
+
+- another task function (any Hydra app): the whole launch, composed job by job as the basic launcher does;
+- ``hydra.job.chdir=true``: each job changes into its own directory, and a group's jobs share one
+  process (a relative ``paths.data_dir`` still names the cache in the original working directory);
+- a job whose config ``plan_job`` cannot read (not a pgnn training config): that job, after the groups,
+  listed under ``one_at_a_time`` in ``ensemble_groups.json``.
+
+So the launcher passes Hydra's own launcher suites (``tests/test_launcher_conformance.py``). What it
+repeats of Hydra's internals is in ``_hydra_compat``.
 """
 
 # No ``from __future__ import annotations``: Hydra's plugin scan runs this module without entering
@@ -49,9 +59,26 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
 from ._grouping import Group, Job, heaviest_first, make_groups, process_wide_key, samples_per_epoch
-from ._hydra_compat import compose_job, job_error, job_hydra_config, shown_overrides, start_launch
+from ._hydra_compat import (
+    compose_job,
+    job_changes_dir,
+    job_error,
+    job_hydra_config,
+    run_job_here,
+    shown,
+    shown_overrides,
+    start_launch,
+)
 from ._manifest import Manifest
-from ._worker import GroupRun, TaskFunctionByName, job_return, with_outcome, worker_started
+from ._worker import (
+    PGNN_TASK,
+    GroupRun,
+    TaskFunctionByName,
+    job_return,
+    task_function_name,
+    with_outcome,
+    worker_started,
+)
 
 # pgnn itself (torch, Lightning) is imported where it is used: Hydra imports this module whenever it
 # looks for plugins, also in processes that never launch a sweep.
@@ -140,13 +167,19 @@ class EnsembleLauncher(Launcher):
         sweep_dir = pathlib.Path(str(self.config.hydra.sweep.dir))
         sweep_dir.mkdir(parents=True, exist_ok=True)
         log.info(f"Ensemble launcher: {len(job_overrides)} jobs, sweep output dir: {sweep_dir}")
-
+        reason = self._why_not_stacked()
+        if reason is not None:
+            log.info(f"running the jobs one at a time, as Hydra's basic launcher does: {reason}")
+            return [self._run_alone(initial_job_idx + i, overrides) for i, overrides in enumerate(job_overrides)]
         jobs = [self._compose(initial_job_idx + i, overrides) for i, overrides in enumerate(job_overrides)]
         returns: dict[int, JobReturn] = {}
-        to_train = []
+        to_train, alone = [], []
         for job in jobs:
             line = " ".join(shown_overrides(job.config))
-            if job.finished is not None:
+            if job.alone is not None:
+                log.info(f"\t#{job.num} : {line} (not stacked, runs alone as the basic launcher runs it: {job.alone})")
+                alone.append(job)
+            elif job.finished is not None:
                 log.info(f"\t#{job.num} : {line} (finished before: not started again)")
                 returns[job.num] = with_outcome(job.template, job.finished)
             elif job.error is not None:
@@ -163,22 +196,47 @@ class EnsembleLauncher(Launcher):
             log.info(f"\tgroup {group.number} ({len(group.jobs)} members): {members}")
         manifest = Manifest(sweep_dir, self._description(), jobs, groups)
         manifest.write(returns)
-
-        if groups:
-            outcomes = self._run_local(groups) if self.executor == "local" else self._run_submitit(groups)
-            for group, outcome in zip(groups, outcomes, strict=True):
-                if isinstance(outcome, BaseException):
-                    log.error(f"group {group.number} did not finish: {type(outcome).__name__}: {outcome}")
-                    outcome = [with_outcome(job.template, outcome) for job in group.jobs]
-                for job, ret in zip(group.jobs, outcome, strict=True):
-                    returns[job.num] = ret
-        manifest.write(returns)
+        try:
+            self._train_groups(groups, returns)
+            for job in alone:  # after the groups: they train in other processes, these in this one
+                returns[job.num] = run_job_here(self.hydra_context, self.task_function, self.config, job.config)
+        finally:
+            manifest.write(returns)
         for job in jobs:
             ret = returns[job.num]
             if ret.status == JobStatus.FAILED and job.error is None:
                 error = job_error(ret)
                 log.error(f"#{job.num} failed ({type(error).__name__}: {error}): {job.config.hydra.runtime.output_dir}")
         return [returns[job.num] for job in jobs]
+
+    def _why_not_stacked(self) -> str | None:
+        """Why no job of this launch can be stacked (they then run one at a time), or None."""
+        name = task_function_name(self.task_function)
+        if name != PGNN_TASK:
+            shown = ".".join(name) if name is not None else f"a {type(self.task_function).__qualname__} object"
+            return f"the task function is {shown}, not {'.'.join(PGNN_TASK)} (only pgnn's training jobs stack)"
+        if job_changes_dir(self.config):
+            return "hydra.job.chdir=true (each job works in its own directory; a group's jobs share one process)"
+        return None
+
+    def _run_alone(self, num: int, overrides: Sequence[str]) -> JobReturn:
+        """A job composed and run in this process as ``BasicLauncher.launch`` composes and runs it."""
+        assert self.hydra_context is not None and self.config is not None and self.task_function is not None
+        log.info(f"\t#{num} : {' '.join(shown(overrides))}")
+        config = compose_job(self.hydra_context, self.config, overrides, num)
+        return run_job_here(self.hydra_context, self.task_function, self.config, config)
+
+    def _train_groups(self, groups: list[Group], returns: dict[int, JobReturn]) -> None:
+        """Train ``groups`` on the executor; each member's JobReturn into ``returns`` (by job number)."""
+        if not groups:
+            return
+        outcomes = self._run_local(groups) if self.executor == "local" else self._run_submitit(groups)
+        for group, outcome in zip(groups, outcomes, strict=True):
+            if isinstance(outcome, BaseException):
+                log.error(f"group {group.number} did not finish: {type(outcome).__name__}: {outcome}")
+                outcome = [with_outcome(job.template, outcome) for job in group.jobs]
+            for job, ret in zip(group.jobs, outcome, strict=True):
+                returns[job.num] = ret
 
     def _check_settings(self) -> None:
         """A bad launcher setting ends the sweep with one line naming it (exit status 2, as pgnn.train.main)."""
@@ -188,8 +246,6 @@ class EnsembleLauncher(Launcher):
         for key, value in (("n_jobs", self.n_jobs), ("max_members", self.max_members)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 error = f"hydra.launcher.{key} = {value!r} is invalid: must be an integer >= 1"
-        if OmegaConf.select(self.config, "hydra.job.chdir"):
-            error = "hydra.job.chdir = true is invalid with hydra/launcher=ensemble: one process trains several jobs"
         if error is not None:
             print(f"error: {error}", file=sys.stderr)
             sys.exit(2)
@@ -207,15 +263,28 @@ class EnsembleLauncher(Launcher):
         return {"executor": where, "n_jobs": self.n_jobs, "max_members": self.max_members}
 
     def _compose(self, num: int, overrides: Sequence[str]) -> Job:
-        """The job's config as BasicLauncher composes it, its output dir as run_job sets it, and its plan."""
+        """The job's config as BasicLauncher composes it, its output dir as run_job sets it, and its plan.
+
+        A job that changes its directory, or whose config ``plan_job`` cannot read (not a pgnn training
+        config), is not stacked: ``alone`` says why. A pgnn config error (``ConfigError``) is the job's error.
+        """
+        from pgnn.errors import ConfigError
         from pgnn.training import plan_job
 
         assert self.hydra_context is not None and self.config is not None
         config = compose_job(self.hydra_context, self.config, overrides, num)
         with job_hydra_config(config):
             template = job_return(config)
-            # cheap, and rejecting a bad member's config here keeps it from splitting its whole group
-            plan = plan_job(config)
+            if job_changes_dir(config):
+                return Job(num, config, template, None, None, None, alone="hydra.job.chdir=true")
+            try:
+                # cheap, and rejecting a bad member's config here keeps it from splitting its whole group
+                plan = plan_job(config)
+            except ConfigError as err:
+                return Job(num, config, template, None, None, err)
+            except Exception as err:  # anything it cannot read goes to the path that reads nothing
+                why = f"pgnn.training.plan_job cannot read its config ({type(err).__name__}: {err})"
+                return Job(num, config, template, None, None, None, alone=" ".join(why.split()))
             group_key = (plan.group_key, process_wide_key(config))
         return Job(num, config, template, group_key, plan.finished, plan.error)
 
