@@ -18,8 +18,16 @@ log = logging.getLogger(__name__)
 
 
 def generate(cfg: DictConfig):
-    """Load or generate the dataset of ``cfg.env``; returns the ``Dataset``."""
-    return load_dataset(cfg.env, data_dir=cfg.paths.data_dir, workers=cfg.workers)
+    """Load or generate the dataset of ``cfg.env``; returns the ``Dataset``.
+
+    A relative ``paths.data_dir`` is relative to the directory the command started in (Hydra's
+    ``runtime.cwd``), also when ``hydra.job.chdir=true`` runs each job in its own directory, so every job
+    shares the cache that ``python -m pgnn.train`` reads.
+    """
+    data_dir = cfg.paths.data_dir
+    if data_dir is not None:
+        data_dir = hydra.utils.to_absolute_path(str(data_dir))
+    return load_dataset(cfg.env, data_dir=data_dir, workers=cfg.workers)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="generate")
