@@ -105,7 +105,7 @@ def test_an_adaptive_member_trains_as_alone_resumes_and_logs_lambda(tmp_path, da
     # killed after epoch 1 and resumed from last.ckpt: the adaptive state travels in the checkpoint
     run(tmp_path / "part", data_dir, *schedule, "trainer.max_epochs=1")
     last = tmp_path / "part" / "checkpoints" / "last.ckpt"
-    assert set(read_checkpoint(last)["member_buffers"]) >= {"lambda_imp", "relobralo_weights"}
+    assert set(read_checkpoint(last)["state_dict"]) >= {"lambda_imp", "relobralo_weights"}
     resumed, objects = run(tmp_path / "resumed", data_dir, *schedule, "trainer.max_epochs=3", f"resume={last}")
     assert resumed["test"]["mse"] == pytest.approx(alone["test"]["mse"], rel=1e-6)
     assert objects["module"].lambdas()[0] == pytest.approx(lam, rel=1e-6)

@@ -32,9 +32,10 @@ from pgnn import training
 from pgnn.data.datamodule import TensorBatches
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
-from pgnn.modules.checkpoint import read_checkpoint
+from pgnn.modules.checkpoint import member_torch_state, read_checkpoint
+from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.member_group import MemberGroup
-from pgnn.modules.member_settings import AdamSettings, MemberSpec
+from pgnn.modules.member_settings import MemberSpec
 from pgnn.modules.member_step import MemberStep
 from pgnn.modules.networks import MLP
 
@@ -86,12 +87,25 @@ def _group(variants, *, compile_step: bool) -> tuple[MemberGroup, list[MLP]]:
     for seed in range(len(variants)):
         torch.manual_seed(seed)
         nets.append(MLP())
-    specs = [MemberSpec(use_penalty=v[0], penalty=v[1], second_order=v[2]) for v in variants]
-    group = MemberGroup(nets=nets, specs=specs, adam=AdamSettings(lr=1e-3), batch_size=B)
+    constant = "pgnn.modules.lambda_rules.Constant"
+    specs = [
+        MemberSpec(
+            use_penalty=v[0],
+            penalty=v[1],
+            second_order=v[2],
+            lambda_schedule={"_target_": constant, "value": v[3]},
+            seed=seed,
+        )
+        for seed, v in enumerate(variants)
+    ]
+    net_cfg = {"_target_": "pgnn.modules.networks.MLP"}
+    group = MemberGroup(net=net_cfg, members=specs, optimizer={"lr": 1e-3}, batch_size=B)
+    for k, net in enumerate(nets):  # the group made each member's net under its own seed: the same weights
+        made = group.net.member_state_dict(k)
+        assert all(torch.equal(made[name], value) for name, value in net.state_dict().items())
     group.normaliser.y_mean.copy_(Y_MEAN)
     group.normaliser.y_std.copy_(Y_STD)
     group.step = MemberStep(compile=compile_step)
-    group.set_lambdas([v[3] for v in variants])
     return group, nets
 
 
@@ -101,7 +115,7 @@ def _assert_close(actual, expected, what=""):
 
 
 def _assert_member_is(group: MemberGroup, k: int, net: MLP, optimiser: torch.optim.Adam) -> None:
-    state, adam = group.member_state(k)
+    state, adam = member_torch_state(group, k)
     for name, p in net.state_dict().items():
         _assert_close(state[f"net.{name}"], p, f"member {k} {name}")
     reference = optimiser.state_dict()
@@ -122,7 +136,7 @@ def test_each_member_trains_as_its_own_network_with_torch_adam(compile_step):
     block = {key: torch.stack([d[key] for d in data]) for key in data[0]}
     group.on_train_epoch_start()
     group.training_step(block, 0)
-    metrics, bad = group.take_train_metrics()
+    metrics, bad = group.epoch_train_metrics()
     assert bad == [None] * len(VARIANTS)
     if compile_step:
         assert group.step.kind == "compiled" and group.step.compile_seconds > 0
@@ -160,7 +174,7 @@ def test_stopped_members_no_longer_change_and_lambda_changes_need_no_recompilati
     # λ is set by this test below (as the schedules set it), so it is not among what must stay
     frozen = {k: v.clone() for k, v in group.state_dict().items() if not k.startswith(("normaliser", "lambda_imp"))}
     stopped = [1, 3, 4]
-    group.active.copy_(torch.tensor([k not in stopped for k in range(len(VARIANTS))]))
+    group.stop_members(stopped)
     group.on_train_epoch_start()  # the next epoch steps the 2 active members only (a graph of 2)
     assert group._compact.tolist() == [0, 2]
     lambdas = ([70.0, 0.0, 30.0, 1.0, 1.0], [90.0, 0.0, 10.0, 1.0, 1.0])
@@ -219,9 +233,9 @@ def test_members_start_from_their_single_runs_weights(tmp_path, data_dir):
     for (seed, *_), res in zip(MEMBERS, results, strict=True):
         torch.manual_seed(int(seed.split("=")[1]))  # what the single run's seeding gives MLP()
         expected = MLP().state_dict()
-        state = read_checkpoint(res["checkpoint"])["state_dict"]
+        state = DynamicsModule.load(res["checkpoint"]).net.state_dict()
         for name, value in expected.items():
-            assert torch.equal(state[f"net.{name}"], value), name
+            assert torch.equal(state[name], value), name
         assert res["group"]["members"] == 3
 
 

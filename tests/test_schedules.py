@@ -1,14 +1,13 @@
-"""λ schedules: values at chosen epochs, validation, configs and the callback."""
-
-from types import SimpleNamespace
+"""λ schedules: values at chosen epochs, validation, configs and each member's λ in the module."""
 
 import hydra
 import pytest
 from hydra import compose, initialize
 
-from pgnn.callbacks.lambda_schedule import LambdaSchedules
 from pgnn.errors import ConfigError
 from pgnn.modules.lambda_rules import Cold, Constant, Warm
+from pgnn.modules.member_group import MemberGroup
+from pgnn.modules.member_settings import MemberSpec
 from pgnn.training import schedule_params
 
 
@@ -64,11 +63,18 @@ def test_configs_instantiate(name, at_0, at_30):
     assert sched(30) == pytest.approx(at_30)
 
 
-def test_callback_sets_each_members_lambda_from_its_schedule_and_epoch():
-    set_to = []
-    module = SimpleNamespace(set_lambdas=set_to.append)
-    cb = LambdaSchedules([Cold(value=50.0, off_epochs=10, ramp_epochs=10), None, Warm(start=500, floor=50, gamma=0.9)])
-    cb.on_train_epoch_start(SimpleNamespace(current_epoch=4), module)
-    cb.on_train_epoch_start(SimpleNamespace(current_epoch=14), module)
-    # cold: off until epoch 10, then (e - 10 + 1)/10 of 50; an FFNN member (None) 0; warm: max(50, 500 * 0.9^e)
-    assert set_to == [[0.0, 0.0, pytest.approx(328.05)], [pytest.approx(25.0), 0.0, pytest.approx(114.39, abs=0.01)]]
+def test_each_member_has_its_schedules_lambda_at_every_epoch():
+    # a member's λ is its own schedule's at the epoch: a part of the module, not of a callback
+    cold = {"_target_": "pgnn.modules.lambda_rules.Cold", "value": 50.0, "off_epochs": 10, "ramp_epochs": 10}
+    warm = {"_target_": "pgnn.modules.lambda_rules.Warm", "start": 500, "floor": 50, "gamma": 0.9}
+    members = [
+        MemberSpec(use_penalty=True, lambda_schedule=cold),
+        MemberSpec(use_penalty=False),
+        MemberSpec(use_penalty=True, lambda_schedule=warm),
+    ]
+    group = MemberGroup(net={"_target_": "pgnn.modules.networks.MLP"}, members=members)
+    # cold: off until epoch 10, then (e - 10 + 1)/10 of 50; an FFNN member 0; warm: max(50, 500 * 0.9^e)
+    assert group.lambdas_at(4) == [0.0, 0.0, pytest.approx(328.05)]
+    assert group.lambdas_at(14) == [pytest.approx(25.0), 0.0, pytest.approx(114.39, abs=0.01)]
+    group.on_train_epoch_start()  # no trainer: epoch 0
+    assert group.lambdas() == [0.0, 0.0, pytest.approx(500.0)]

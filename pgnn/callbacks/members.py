@@ -9,7 +9,8 @@ improved. A member whose training loss or monitored value is not finite fails: i
 run ends with ``NonFiniteLossError`` while the others go on. A stopped or failed member's
 weights no longer change (``MemberGroup.stop_members``); the group ends when no member is left.
 
-Checkpoints are written in ``DynamicsModule``'s format into each member's own directory:
+Checkpoints are written in pgnn's one format (a checkpoint of a ``MemberGroup`` of one member, what a
+plain Trainer writes for a single run; ``pgnn.modules.checkpoint``) into each member's own directory:
 ``<filename>.ckpt`` (the best epoch's weights; replaced when it improves) and ``last.ckpt`` every
 epoch, for every member, so that all of a group's ``last.ckpt`` files agree on the epoch and the
 group can be resumed from them (``pgnn.modules.checkpoint.merge_member_checkpoints``).
@@ -28,6 +29,7 @@ from typing import Any
 import lightning.pytorch as L
 
 from pgnn.modules.checkpoint import member_checkpoint, write_checkpoint
+from pgnn.modules.lightning_compat import dump_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +128,7 @@ class Members(L.Callback):
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module) -> None:
         epoch = trainer.current_epoch
-        train_metrics, bad_steps = pl_module.take_train_metrics()
+        train_metrics, bad_steps = pl_module.epoch_train_metrics()
         improved_checkpoint = []
         for k, record in enumerate(self.records):
             if record.finished:  # stopped before this epoch: the group did not step it
@@ -194,11 +196,11 @@ class Members(L.Callback):
                 replaced[k] = self.records[k].best_path
                 self.records[k].best_path = str(best_paths[k])
         # what Lightning puts into a checkpoint of the group (loops, callbacks, this state): split per member
-        group = trainer._checkpoint_connector.dump_checkpoint(weights_only=False)
+        group = dump_checkpoint(trainer)
         for k, io in enumerate(self.io):
             if io.checkpoint_dir is None or self.records[k].failure is not None:
                 continue
-            ckpt = member_checkpoint(group, pl_module, k, self.state_key)
+            ckpt = member_checkpoint(group, k, self.state_key)
             if k in best_paths:
                 write_checkpoint(ckpt, best_paths[k])
                 if replaced[k] and os.path.abspath(replaced[k]) != os.path.abspath(best_paths[k]):

@@ -1,4 +1,12 @@
-"""Reading a checkpoint file with one clear error when it is missing, truncated or foreign."""
+"""pgnn's one checkpoint format: what ``lightning.Trainer`` writes for a ``MemberGroup`` of one member.
+
+A plain Trainer's ``ModelCheckpoint`` writes it; pgnn's ``Members`` callback writes each member of a
+group in it (``member_checkpoint`` cuts member ``k`` out of the group's checkpoint: every state entry
+but the normaliser has a leading member dimension, the hyper-parameters keep member ``k``'s settings);
+``merge_member_checkpoints`` puts members back together to resume a group. ``MemberGroup.load_from_checkpoint``,
+``Trainer.fit(ckpt_path=...)``, ``DynamicsModule.load`` (and so ``pgnn.export`` and ``pgnn.rollouts``) read
+any of them. The Adam state is in the weights (``exp_avg_*``, ``adam_step``), not in ``optimizer_states``.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +16,7 @@ import pathlib
 import torch
 
 from pgnn.errors import CheckpointError
+from pgnn.modules.member_group import MemberGroup
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
@@ -15,7 +24,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
 
     Raises:
         CheckpointError: naming the file, when it does not exist, cannot be unpickled
-            (truncated or corrupt) or lacks the weights and hyper-parameters pgnn saves.
+            (truncated or corrupt) or is not a checkpoint of a ``MemberGroup``.
     """
     path = pathlib.Path(path)
     if not path.is_file():
@@ -27,8 +36,16 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
             f"checkpoint {str(path)!r} cannot be read ({type(err).__name__}: {err}); the file is truncated or "
             "corrupt: delete it, or point to another checkpoint"
         ) from err
-    if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= checkpoint.keys():
+    hparams = checkpoint.get("hyper_parameters") if isinstance(checkpoint, dict) else None
+    if not isinstance(hparams, dict) or "state_dict" not in checkpoint:
         raise CheckpointError(f"{str(path)!r} is not a pgnn checkpoint (it has no state_dict and hyper_parameters)")
+    if "net_cfg" in hparams:
+        raise CheckpointError(
+            f"{str(path)!r} is a checkpoint of an earlier pgnn (one network per file, before the checkpoint became "
+            "a MemberGroup's): this version reads only its own; retrain the run (delete its directory)"
+        )
+    if not {"net", "members"} <= hparams.keys():
+        raise CheckpointError(f"{str(path)!r} is not a checkpoint of pgnn's MemberGroup (no net and members)")
     return checkpoint
 
 
@@ -41,71 +58,77 @@ def write_checkpoint(checkpoint: dict, path: str | os.PathLike) -> None:
     os.replace(tmp, path)
 
 
-def member_checkpoint(group: dict, module, k: int, members_key: str) -> dict:
-    """Member ``k``'s checkpoint from a checkpoint of its group (``Trainer`` dump of a ``MemberGroup``).
+def _shared(key: str) -> bool:
+    return key.startswith(MemberGroup.SHARED_STATE)
 
-    The member's weights and normaliser as ``DynamicsModule.state_dict()``, its Adam state as
-    ``torch.optim.Adam.state_dict()``, its hyper-parameters, its slice of the ``Members`` callback's
-    state and the group's loop state: ``DynamicsModule.load`` reads it, and it resumes the member
-    alone or in any group of members at the same epoch (``merge_member_checkpoints``).
+
+def member_checkpoint(group: dict, k: int, members_key: str) -> dict:
+    """Member ``k``'s checkpoint cut from a checkpoint of its group (``Trainer`` dump of a ``MemberGroup``).
+
+    A checkpoint of a group of one: member ``k``'s weights, Adam state, λ and normaliser, its settings
+    in the hyper-parameters, its slice of the ``Members`` callback's state and the group's loop state.
+    It resumes the member alone or in any group of members at the same epoch (``merge_member_checkpoints``).
     """
-    state, adam = module.member_state(k)
+    state = {
+        key: value.clone() if _shared(key) else value[k : k + 1].clone() for key, value in group["state_dict"].items()
+    }
+    hparams = {**group["hyper_parameters"], "members": [group["hyper_parameters"]["members"][k]]}
     callbacks = dict(group.get("callbacks", {}))
     if members_key in callbacks:
         callbacks[members_key] = {"members": [callbacks[members_key]["members"][k]]}
-    return {
-        "epoch": group["epoch"],
-        "global_step": int(module.adam_step[k]),
-        "pytorch-lightning_version": group.get("pytorch-lightning_version"),
-        "state_dict": state,
-        "hyper_parameters": dict(module.specs[k].hparams),
-        "optimizer_states": [adam],
-        "lr_schedulers": [],
-        "loops": group.get("loops"),
-        "callbacks": callbacks,
-        # the member's state beyond its network and Adam (λ of an adaptive schedule, ReLoBRaLo's weights)
-        "member_buffers": {name: getattr(module, name)[k].detach().cpu().clone() for name in module.MEMBER_BUFFERS},
-    }
+    return {**group, "state_dict": state, "hyper_parameters": hparams, "callbacks": callbacks}
 
 
-def merge_member_checkpoints(checkpoints: list[dict], module, members_key: str) -> dict:
-    """A checkpoint of ``module`` (a ``MemberGroup``) put together from its members' checkpoints.
+def merge_member_checkpoints(checkpoints: list[dict], members_key: str) -> dict:
+    """A checkpoint of the group of ``checkpoints``' members, in their order (each a group of one or more).
+
+    A member without pgnn's ``Members`` state (a plain Trainer's checkpoint) starts its early
+    stopping and best checkpoint afresh.
 
     Raises:
         CheckpointError: the checkpoints are not of one epoch (their group cannot continue in
-            lockstep), or one lacks what a member checkpoint holds.
+            lockstep), hold weights only (no loop state), or differ in what members share.
     """
-    epochs = {int(c["epoch"]) for c in checkpoints}
-    if len(epochs) != 1:
+    epochs = {int(c["epoch"]) for c in checkpoints if "epoch" in c}
+    if len(epochs) != 1 or any("loops" not in c for c in checkpoints):
         raise CheckpointError(
-            f"member checkpoints are of different epochs {sorted(epochs)}: they cannot resume together"
+            f"member checkpoints of epochs {sorted(epochs)} cannot resume together (one epoch, and the loop state "
+            "a Trainer writes with the weights, are needed)"
         )
-    for c in checkpoints:
-        if "loops" not in c or members_key not in c.get("callbacks", {}) or len(c.get("optimizer_states", [])) != 1:
-            raise CheckpointError("a checkpoint to resume from was not written by this version of pgnn's training")
-    with torch.no_grad():
-        state = {k: v.clone() for k, v in module.state_dict().items()}
-        for k, c in enumerate(checkpoints):
-            weights = {key[4:]: v for key, v in c["state_dict"].items() if key.startswith("net.")}
-            adam = c["optimizer_states"][0]["state"]
-            for index, (stacked, mlp_name) in enumerate(module.net.member_parameter_names()):
-                state[f"net.{stacked}"][k] = module.net.stacked_layout(stacked, weights[mlp_name])
-                state[f"exp_avg_{stacked}"][k] = module.net.stacked_layout(stacked, adam[index]["exp_avg"])
-                state[f"exp_avg_sq_{stacked}"][k] = module.net.stacked_layout(stacked, adam[index]["exp_avg_sq"])
-            state["adam_step"][k] = float(adam[0]["step"])
-            for name, value in c.get("member_buffers", {}).items():
-                state[name][k] = value
-        for key in module.normaliser.state_dict():
-            state[f"normaliser.{key}"] = checkpoints[0]["state_dict"][f"normaliser.{key}"].clone()
-    callbacks = dict(checkpoints[0]["callbacks"])
-    callbacks[members_key] = {"members": [c["callbacks"][members_key]["members"][0] for c in checkpoints]}
-    return {
-        "epoch": checkpoints[0]["epoch"],
-        "global_step": checkpoints[0]["global_step"],
-        "pytorch-lightning_version": checkpoints[0].get("pytorch-lightning_version"),
-        "state_dict": state,
-        "optimizer_states": [],
-        "lr_schedulers": [],
-        "loops": checkpoints[0]["loops"],
-        "callbacks": callbacks,
+    first = checkpoints[0]
+    shared = {key: value for key, value in first["hyper_parameters"].items() if key != "members"}
+    for c in checkpoints[1:]:
+        if {key: value for key, value in c["hyper_parameters"].items() if key != "members"} != shared:
+            raise CheckpointError(
+                "member checkpoints differ in the network, optimiser or data: they cannot resume together"
+            )
+    state = {
+        key: value.clone() if _shared(key) else torch.cat([c["state_dict"][key] for c in checkpoints])
+        for key, value in first["state_dict"].items()
     }
+    records, members = [], []
+    for c in checkpoints:
+        saved = c.get("callbacks", {}).get(members_key)
+        members += c["hyper_parameters"]["members"]
+        records += saved["members"] if saved else [{}] * len(c["hyper_parameters"]["members"])
+    return {
+        **first,
+        "state_dict": state,
+        "hyper_parameters": {**first["hyper_parameters"], "members": members},
+        "callbacks": {**first.get("callbacks", {}), members_key: {"members": records}},
+    }
+
+
+def member_torch_state(group: MemberGroup, k: int) -> tuple[dict[str, torch.Tensor], dict]:
+    """Member ``k`` of ``group`` as one network's ``state_dict`` (``DynamicsModule``'s) and ``torch.optim.Adam``'s."""
+    state = {f"net.{key}": value for key, value in group.net.member_state_dict(k).items()}
+    state.update({f"normaliser.{key}": value.clone() for key, value in group.normaliser.state_dict().items()})
+    adam_state = {}
+    for index, (stacked, _) in enumerate(group.net.member_parameter_names()):
+        adam_state[index] = {
+            "step": group.adam_step[k].detach().cpu().clone(),
+            "exp_avg": group.net.member_layout(stacked, getattr(group, f"exp_avg_{stacked}")[k]).clone(),
+            "exp_avg_sq": group.net.member_layout(stacked, getattr(group, f"exp_avg_sq_{stacked}")[k]).clone(),
+        }
+    param_group = {**group.adam.param_group(), "params": list(adam_state)}
+    return state, {"state": adam_state, "param_groups": [param_group]}

@@ -1,18 +1,23 @@
-"""One trained forward-dynamics model: the network and its normaliser, as a checkpoint holds them.
+"""One trained forward-dynamics model: the network and its normaliser, for prediction and export.
 
-Training happens in ``member_group.MemberGroup`` (K members at once, a single run being one);
-every member's checkpoint is written in this module's format, so ``DynamicsModule.load`` reads the
-checkpoint of any run, and ``predict`` (and ``pgnn.export``) take physical units.
+Training happens in ``member_group.MemberGroup`` (K members at once, a single run being one); a
+checkpoint is a ``MemberGroup``'s (``pgnn.modules.checkpoint``), so ``DynamicsModule.load`` reads the
+checkpoint of any run, pgnn's or a plain ``lightning.Trainer``'s, and ``predict`` (and ``pgnn.export``)
+take physical units.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import hydra
 import torch
 from torch import Tensor, nn
 
+from pgnn.errors import CheckpointError
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
+from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
 
@@ -22,8 +27,9 @@ class DynamicsModule(nn.Module):
 
     Args:
         net: Network on standardised inputs/outputs, ``(B, in_dim) -> (B, n)``.
-        hparams: What the run was trained with (kept in its checkpoint as ``hyper_parameters``):
-            use_penalty, lambda_imp, penalty, second_order, net_cfg, batch_size, dataset_hashes.
+        hparams: What the run was trained with: its ``MemberSpec`` fields (use_penalty, penalty,
+            second_order, projection, lambda_schedule, seed) and the group's net, optimizer,
+            batch_size, dataset_hashes.
     """
 
     def __init__(self, *, net: nn.Module, hparams: dict | None = None) -> None:
@@ -33,13 +39,39 @@ class DynamicsModule(nn.Module):
         self.hparams = dict(hparams or {})
 
     @classmethod
-    def load(cls, checkpoint_path: str, map_location: str | torch.device = "cpu") -> DynamicsModule:
-        """Rebuild a trained model from a checkpoint alone (network from the stored ``net_cfg``)."""
+    def load(
+        cls, checkpoint_path: str, map_location: str | torch.device = "cpu", *, member: int | None = None
+    ) -> DynamicsModule:
+        """Rebuild a trained model from a checkpoint alone (a ``MemberGroup``'s, from its hyper-parameters).
+
+        Args:
+            member: Which member of a checkpoint of several (a plain Trainer's of a stacked group);
+                None: the checkpoint's only one.
+
+        Raises:
+            CheckpointError: not a pgnn checkpoint (``read_checkpoint``), or ``member`` not in it.
+        """
         ckpt = read_checkpoint(checkpoint_path)
-        hp = dict(ckpt["hyper_parameters"])
-        model = cls(net=hydra.utils.instantiate(hp["net_cfg"]), hparams=hp)
-        model.load_state_dict(ckpt["state_dict"])
-        return model.to(map_location).eval()
+        group = MemberGroup(**ckpt["hyper_parameters"])
+        group.load_state_dict(ckpt["state_dict"])
+        if member is None and group.k != 1:
+            raise CheckpointError(
+                f"{checkpoint_path!r} holds {group.k} members: say which one (member=0..{group.k - 1})"
+            )
+        return cls.from_group(group, member or 0).to(map_location).eval()
+
+    @classmethod
+    def from_group(cls, group: MemberGroup, k: int = 0) -> DynamicsModule:
+        """Member ``k`` of ``group`` as one network (its weights copied)."""
+        if not 0 <= k < group.k:
+            raise CheckpointError(f"member {k} is not in a group of {group.k}")
+        hp = group.hparams
+        hparams = {**dataclasses.asdict(group.specs[k]), **{key: hp[key] for key in ("net", "optimizer", "batch_size")}}
+        hparams["dataset_hashes"] = hp.get("dataset_hashes")
+        model = cls(net=hydra.utils.instantiate(hp["net"]), hparams=hparams)
+        model.net.load_state_dict(group.net.member_state_dict(k))
+        model.normaliser.load_state_dict(group.normaliser.state_dict())
+        return model
 
     def forward(self, x: Tensor) -> Tensor:
         """Standardised ``x: (B, 25)`` -> standardised ``q̈: (B, 7)``."""

@@ -38,6 +38,19 @@ def contact_acceleration(*, qdd: Tensor, u: Tensor, jc: Tensor, jdot_qd: Tensor 
     return (u * a).sum(-1)
 
 
+def members_contact_acceleration(qdd: Tensor, batch: dict[str, Tensor], second_order: Tensor) -> Tensor:
+    """(K, B) ``s`` of K members' predictions ``qdd: (K, B, n)`` on one shared batch, with ``uᵀ J̇_c q̇``
+    where ``second_order`` (K,) is set."""
+    k = qdd.shape[0]
+    u, jc = batch["u"].expand(k, *batch["u"].shape), batch["jc"].expand(k, *batch["jc"].shape)
+    s = contact_acceleration(qdd=qdd, u=u, jc=jc)
+    if bool(second_order.any()):
+        jdot = batch["jdot_qd"].expand(k, *batch["jdot_qd"].shape)
+        s2 = contact_acceleration(qdd=qdd, u=u, jc=jc, jdot_qd=jdot)
+        s = torch.where(second_order.unsqueeze(-1), s2, s)
+    return s
+
+
 def contact_penalty(s: Tensor, *, phi: Tensor, penalty: str = "hinge") -> Tensor:
     """Mean over in-contact samples of ``relu(-s)`` (hinge) or ``relu(-s)^2`` (squared hinge).
 

@@ -1,34 +1,40 @@
 """The LightningModule that trains K runs at once as one stacked model (a single run is K = 1).
 
-Members share the training data, the network's architecture, batch size and Adam's settings, and
-differ in what ``MemberSpec`` holds (``pgnn.modules.member_settings``): their initial weights (each
-member's net is made under its own seed), their minibatches (``MemberBatches``, shuffled by each
-member's seed), FFNN or PGNN, the penalty's kind and order, and λ (``LambdaSchedules`` sets it per
-member each epoch). Every optimiser step is ``member_step``: all members' forward passes, losses,
-gradients and Adam updates at once, compiled where possible. A member that is not ``active``
-(stopped early, or failed) no longer changes. ``pgnn.callbacks.members.Members`` decides that, per
-member, and stops it with ``stop_members``; it writes each member's checkpoints in
-``DynamicsModule``'s format.
+Members share the data, the network's architecture, batch size and Adam's settings; each has its own
+``MemberSpec`` (``pgnn.modules.member_settings``): initial weights (made under its seed), minibatches
+(shuffled by its seed), FFNN or PGNN, the penalty's kind and order, and its λ schedule, applied at the
+start of every epoch. Every optimiser step is ``member_step``: all members' forward passes, losses,
+gradients and Adam updates at once, compiled where possible; each counts as one step of
+``trainer.global_step``. A member that is not ``active`` (stopped early, or failed: ``stop_members``,
+which pgnn's ``pgnn.callbacks.members.Members`` calls) no longer changes.
 
-Metrics are kept per member: summed on the device through an epoch and read once at its end; the
-test predictions are scored by ``pgnn.modules.scoring``.
+A Lightning citizen: the constructor's arguments are plain values (``save_hyperparameters``), metrics go
+through ``self.log`` (``train/loss``, ``val/mse``, ``test/mse``, ...; ``member<k>/...`` for K > 1), so a
+plain ``lightning.Trainer`` with Lightning's callbacks and loggers trains, checkpoints, resumes and tests
+it; a checkpoint of a group of one is pgnn's one checkpoint format (``pgnn.modules.checkpoint``).
+Metrics are summed on the device through an epoch and read once at its end.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import lightning.pytorch as L
 import torch
+from omegaconf import OmegaConf
 from torch import Tensor
 
 from pgnn.modules import compaction, losses
+from pgnn.modules.epoch_metrics import EpochSums, logged_name, train_metrics
 from pgnn.modules.gradient_probe import active_cosine, anneal, gradient_probe
 from pgnn.modules.lambda_rules import ReLoBRaLo
+from pgnn.modules.lightning_compat import count_optimizer_steps, steps_left
 from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec
 from pgnn.modules.member_step import TERMS, MemberStep, project
-from pgnn.modules.networks import MLP
+from pgnn.modules.networks import member_net
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.scoring import score_test_outputs, validation_metrics
 from pgnn.modules.stacked import StackedMLP
@@ -36,50 +42,90 @@ from pgnn.modules.stacked import StackedMLP
 # The member step is the optimiser (configure_optimizers returns None on purpose): Lightning's notice says nothing.
 warnings.filterwarnings("ignore", message=r"`LightningModule.configure_optimizers` returned `None`")
 
-# Per-member state beyond the network and Adam, kept in each member's checkpoint (member_buffers)
-MEMBER_BUFFERS = ("lambda_imp", "mse_weight", "relobralo_weights", "relobralo_last", "relobralo_first")
-STATEFUL_SETTINGS = MEMBER_BUFFERS  # settings the member step updates in place
+STATEFUL_SETTINGS = ("lambda_imp", "mse_weight", "relobralo_weights", "relobralo_last", "relobralo_first")
+
+
+def _plain(value: Any) -> Any:
+    """A config node as plain containers (hyper-parameters are saved as plain values)."""
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
 class MemberGroup(L.LightningModule):
     """K forward-dynamics models trained together; member ``k`` trains as its run alone would.
 
     Args:
-        nets: Each member's initial network (made under the member's seed); all of one architecture.
-        specs: Each member's settings.
-        adam: The optimiser's settings.
+        net: The network's config (``conf/model/*.yaml`` ``net``: ``_target_`` and its arguments); each
+            member's is made under the member's seed.
+        members: Each member's settings (``MemberSpec`` or its fields as a dict).
+        optimizer: Adam's ``lr``, ``betas``, ``eps`` (``AdamSettings`` or a dict).
         batch_size: Samples per optimiser step (paper: 16); a block is cut into slices of it.
         compile_step: Compile the member step (one warning and the uncompiled step where not possible).
+        dataset_hashes: The training datasets' hashes, by environment (kept with the weights).
     """
 
-    MEMBER_BUFFERS = MEMBER_BUFFERS
+    SHARED_STATE = ("normaliser.",)  # state_dict entries of the whole group; every other has a leading member dim
 
     def __init__(
         self,
         *,
-        nets: Sequence[MLP],
-        specs: Sequence[MemberSpec],
-        adam: AdamSettings,
+        net: dict,
+        members: Sequence[dict | MemberSpec],
+        optimizer: dict | AdamSettings | None = None,
         batch_size: int = 16,
         compile_step: bool = True,
+        dataset_hashes: dict | None = None,
     ) -> None:
         super().__init__()
-        if len(nets) != len(specs):
-            raise ValueError(f"{len(nets)} networks for {len(specs)} members")
-        self.settings = MemberSettings(specs)
+        specs = [m if isinstance(m, MemberSpec) else MemberSpec(**_plain(m)) for m in members]
+        if not specs:
+            raise ValueError("a MemberGroup needs at least one member")
+        adam = optimizer if isinstance(optimizer, AdamSettings) else AdamSettings(**(_plain(optimizer) or {}))
+        net = _plain(net)
+        self.save_hyperparameters(
+            {
+                "net": net,
+                "members": [dataclasses.asdict(s) for s in specs],
+                "optimizer": adam.as_dict(),
+                "batch_size": int(batch_size),
+                "compile_step": bool(compile_step),
+                "dataset_hashes": _plain(dataset_hashes),
+            }
+        )
         self.automatic_optimization = False
         self.k = len(specs)
-        self.specs = list(specs)
+        self.specs = specs
+        self.schedules = [s.build_schedule() for s in specs]  # epoch -> λ; None: λ = 0 (FFNN)
+        self.settings = MemberSettings(specs, self.schedules)
         self.adam = adam
         self.batch_size = int(batch_size)
-        self.net = StackedMLP(nets)
+        self.net = StackedMLP([member_net(net, s.seed) for s in specs])
         self.normaliser = Normaliser(self.net.in_dim, self.net.out_dim)
         self._names = [name for name, _ in self.net.named_parameters()]
+        self._register_state()
+        self.compile_step = bool(compile_step)
+        self.step = MemberStep(compile=False)
+        self._lambda_values: list[float | None] | None = None
+        self._hyper: Tensor | None = None
+        self._sums = EpochSums()
+        self._compact: Tensor | None = None
+        self._steps_done = 0
+        self._bad_step: Tensor | None = None
+        self._epoch_steps = 0
+        self._train_rows = 0
+        self._train_metrics: tuple[list[dict[str, float]], list[int | None]] | None = None
+        self._test_batches: list[dict[str, Tensor]] = []
+        self.val_metrics: list[dict[str, float]] = [{} for _ in specs]  # of the last validation
+        self.test_outputs: list[dict[str, Tensor]] = []  # per member, at test end: predictions + batch fields
+        self.test_metrics: list[dict] = []
+
+    def _register_state(self) -> None:
+        """The buffers beside the weights: Adam's moments and step counts, λ and ReLoBRaLo's state (kept in
+        checkpoints, one entry per member), and who trains and projects now (the group's, not persistent)."""
         for name, p in self.net.named_parameters():
             self.register_buffer(f"exp_avg_{name}", torch.zeros_like(p))
             self.register_buffer(f"exp_avg_sq_{name}", torch.zeros_like(p))
         self.register_buffer("adam_step", torch.zeros(self.k))  # float32, as torch.optim.Adam's step
-        # λ: set by the schedules each epoch, or the member's own (adaptive): kept in checkpoints
+        # λ: set from the schedules each epoch, or the member's own (adaptive): kept in checkpoints
         self.register_buffer("lambda_imp", torch.zeros(self.k))
         self.register_buffer("relobralo_weights", torch.ones(self.k, 2))  # ReLoBRaLo's (w_MSE, w_IMP)
         self.register_buffer("mse_weight", torch.ones(self.k))  # w_MSE of a ReLoBRaLo member, else 1
@@ -88,28 +134,21 @@ class MemberGroup(L.LightningModule):
         # Who trains and who projects, now: the group's state, not the checkpoints' (not persistent).
         self.register_buffer("active", torch.ones(self.k, dtype=torch.bool), persistent=False)
         self.register_buffer("projected", self.settings.projects.clone(), persistent=False)  # this epoch
-        self.compile_step = bool(compile_step)
-        self.step = MemberStep(compile=False)
-        self._lambda_values: list[float] | None = None
-        self._hyper: Tensor | None = None
-        self._sums: dict[str, Tensor] = {}
-        self._compact: Tensor | None = None
-        self._steps_done = 0
-        self._bad_step: Tensor | None = None
-        self._epoch_steps = 0
-        self._train_rows = 0
-        self._test_batches: list[dict[str, Tensor]] = []
-        self.val_metrics: list[dict[str, float]] = [{} for _ in specs]  # of the last validation
-        self.test_outputs: list[dict[str, Tensor]] = []  # per member, at test end: predictions + batch fields
-        self.test_metrics: list[dict] = []
 
     # ---- members ------------------------------------------------------------------------------
 
-    def set_lambdas(self, values: Sequence[float | None]) -> None:
-        """Each member's λ for the coming steps; None keeps a member's own (an adaptive λ after its first epoch).
+    def lambdas_at(self, epoch: int) -> list[float | None]:
+        """Each member's λ of its schedule at ``epoch`` (0 without one); None for an adaptive member after
+        its first epoch: its λ is its own (updated by the member step, kept in checkpoints).
 
-        A host -> device copy only when a value changed.
+        λ depends only on the epoch, so a resumed run continues the same schedule. To drive λ from
+        outside, replace a member's entry of ``schedules`` (any callable ``epoch -> λ``).
         """
+        own = [getattr(f, "adaptive", None) is not None and epoch > 0 for f in self.schedules]
+        return [None if o else 0.0 if f is None else float(f(epoch)) for f, o in zip(self.schedules, own, strict=True)]
+
+    def set_lambdas(self, values: Sequence[float | None]) -> None:
+        """Each member's λ for the coming steps (None: its own, adaptive); copied to the device only when changed."""
         values = [None if v is None else float(v) for v in values]
         if values != self._lambda_values:
             given = torch.tensor([0.0 if v is None else v for v in values], dtype=self.lambda_imp.dtype)
@@ -131,43 +170,14 @@ class MemberGroup(L.LightningModule):
 
     def member_settings(self) -> dict[str, Tensor]:
         """The member step's ``(K,)`` settings: the fixed ones (``MemberSettings``) and the group's state."""
-        fixed = self.settings
-        return {
-            "lambda_imp": self.lambda_imp,
-            "use_penalty": fixed.use_penalty,
-            "squared_hinge": fixed.squared_hinge,
-            "second_order": fixed.second_order,
-            "projected": self.projected,
-            "euclidean": fixed.euclidean,
-            "active": self.active,
-            "relobralo": fixed.relobralo,
-            "adaptive_alpha": fixed.adaptive_alpha,
-            "relobralo_temperature": fixed.relobralo_temperature,
-            "lambda_start": fixed.lambda_start,
-            "mse_weight": self.mse_weight,
-            "relobralo_weights": self.relobralo_weights,
-            "relobralo_last": self.relobralo_last,
-            "relobralo_first": self.relobralo_first,
-        }
-
-    def member_state(self, k: int) -> tuple[dict[str, Tensor], dict]:
-        """Member ``k`` as a ``DynamicsModule`` ``state_dict`` and a ``torch.optim.Adam`` ``state_dict``."""
-        state = {f"net.{key}": value for key, value in self.net.member_state_dict(k).items()}
-        state.update({f"normaliser.{key}": value.clone() for key, value in self.normaliser.state_dict().items()})
-        adam_state = {}
-        for index, (stacked, _) in enumerate(self.net.member_parameter_names()):
-            adam_state[index] = {
-                "step": self.adam_step[k].detach().cpu().clone(),
-                "exp_avg": self.net.member_layout(stacked, getattr(self, f"exp_avg_{stacked}")[k]).clone(),
-                "exp_avg_sq": self.net.member_layout(stacked, getattr(self, f"exp_avg_sq_{stacked}")[k]).clone(),
-            }
-        group = {**self.adam.param_group(), "params": list(adam_state)}
-        return state, {"state": adam_state, "param_groups": [group]}
+        state = ("projected", "active", *STATEFUL_SETTINGS)
+        return self.settings.step_settings({name: getattr(self, name) for name in state})
 
     @torch.no_grad()
     def load_member_weights(self, k: int, state: dict[str, Tensor]) -> None:
-        """Set member ``k``'s network from a ``DynamicsModule`` ``state_dict`` (``net.*`` keys)."""
-        self.net.load_member_state_dict(k, {key[4:]: v for key, v in state.items() if key.startswith("net.")})
+        """Set member ``k``'s network from the ``state_dict`` of a group of one (a member's checkpoint)."""
+        for name in self._names:
+            getattr(self.net, name)[k].copy_(state[f"net.{name}"][0])
 
     def configure_optimizers(self) -> None:
         return None  # the member step is the optimiser: its Adam state is in this module's buffers
@@ -185,6 +195,8 @@ class MemberGroup(L.LightningModule):
         self._steps_done = int(self.adam_step.max())  # optimiser steps taken (of a resumed run too)
 
     def on_train_epoch_start(self) -> None:
+        self.set_lambdas(self.lambdas_at(self.current_epoch))
+        self._train_metrics = None
         self._train_rows = 0
         self._epoch_steps = 0
         self._bad_step = None
@@ -201,6 +213,9 @@ class MemberGroup(L.LightningModule):
         Every ``probe_every`` steps a gradient probe measures ∇L_MSE against ∇L_IMP (the cosine,
         and the annealing members' λ update) before the step.
         """
+        left = steps_left(self._trainer)
+        if left is not None and left * self.batch_size < block["x"].shape[1]:  # max_steps ends within this block
+            block = {key: value[:, : left * self.batch_size] for key, value in block.items()}
         full_settings = self.member_settings()
         settings = dict(full_settings)
         params = [getattr(self.net, name) for name in self._names]
@@ -227,10 +242,11 @@ class MemberGroup(L.LightningModule):
             stacked = {key: compaction.spread(values, chosen, self.k, dim=1) for key, values in stacked.items()}
         weights = torch.tensor(sizes, dtype=block["x"].dtype, device=block["x"].device).unsqueeze(1)
         for key, values in stacked.items():
-            self._add(f"train/{key}", (values * weights).sum(0))
+            self._sums.add(f"train/{key}", (values * weights).sum(0))
         self._train_rows += rows
         self._flag_non_finite(stacked["loss"], self.active)
         self._epoch_steps += len(sizes)
+        count_optimizer_steps(self._trainer, len(sizes))
 
     def _step_block(self, block: dict[str, Tensor], state: tuple, settings: dict[str, Tensor], rho, chosen) -> tuple:
         """The member step on each ``batch_size`` slice of ``block``: each term ``(steps, members)``, the slices' sizes.
@@ -258,7 +274,7 @@ class MemberGroup(L.LightningModule):
 
     def _lookback_draws(self, block_idx: int, n_steps: int) -> Tensor:
         """(steps, K) ReLoBRaLo's lookback draws of this block (``ReLoBRaLo.lookback_draws``), on the device."""
-        seeds = [spec.seed for spec in self.specs]
+        seeds = [spec.draw_seed for spec in self.specs]
         draws = ReLoBRaLo.lookback_draws(
             seeds, self.settings.expected_rho, epoch=self.current_epoch, block=block_idx, n_steps=n_steps
         )
@@ -275,8 +291,8 @@ class MemberGroup(L.LightningModule):
         cosine, count = active_cosine(stats, settings)
         if chosen is not None:
             cosine, count = (compaction.spread(v, chosen, self.k) for v in (cosine, count))
-        self._add("probe/cosine", cosine)
-        self._add("probe/count", count)
+        self._sums.add("probe/cosine", cosine)
+        self._sums.add("probe/count", count)
         due = [every > 0 and self._steps_done % every == 0 for every in self.settings.anneal_every]
         if any(due):
             due, annealing = torch.tensor(due, device=cosine.device), self.settings.annealing
@@ -298,57 +314,40 @@ class MemberGroup(L.LightningModule):
             self._bad_step = torch.full((self.k,), -1, dtype=torch.long, device=step_losses.device)
         self._bad_step = torch.where(self._bad_step < 0, first, self._bad_step)
 
-    def take_train_metrics(self) -> tuple[list[dict[str, float]], list[int | None]]:
-        """This epoch's per-member training metrics and the first non-finite step of each (None: none).
+    def epoch_train_metrics(self) -> tuple[list[dict[str, float]], list[int | None]]:
+        """This epoch's per-member training metrics (``epoch_metrics.train_metrics``) and the first
+        non-finite step of each (None: none).
 
-        Called once at the end of an epoch (one host sync).
+        Read from the device once an epoch (one host sync), at its end; later calls return the same.
         """
-        sums = self._take("train/")
-        n = max(self._train_rows, 1)
-        means = {key: (value / n).tolist() for key, value in sums.items()} if sums else {}
-        bad = self._bad_step.tolist() if self._bad_step is not None else [-1] * self.k
-        self._bad_step = None
-        lambdas = self.lambdas()
-        probes = self._take("probe/")
-        cosines = (probes["cosine"] / probes["count"].clamp(min=1)).tolist() if probes else [None] * self.k
-        counted = probes["count"].tolist() if probes else [0] * self.k
-        metrics = []
-        for k, spec in enumerate(self.specs):
-            m = {"train/mse": means["mse"][k], "train/loss": means["loss"][k]} if means else {}
-            if spec.use_penalty and means:
-                m.update({"train/l_imp": means["l_imp"][k], "train/lambda": lambdas[k]})
-                if counted[k]:  # mean over this epoch's probes where L_IMP was active
-                    m["train/grad_cosine"] = cosines[k]
-            metrics.append(m)
-        return metrics, [b if b >= 0 else None for b in bad]
+        if self._train_metrics is None:
+            bad = self._bad_step.tolist() if self._bad_step is not None else [-1] * self.k
+            self._bad_step = None
+            metrics = train_metrics(
+                self._sums.take("train/"),
+                self._sums.take("probe/"),
+                rows=self._train_rows,
+                lambdas=self.lambdas(),
+                use_penalty=[spec.use_penalty for spec in self.specs],
+            )
+            self._train_metrics = metrics, [b if b >= 0 else None for b in bad]
+        return self._train_metrics
+
+    def on_train_epoch_end(self) -> None:
+        self._log_members(self.epoch_train_metrics()[0])
 
     @property
     def steps_per_epoch(self) -> int:
         return self._epoch_steps
 
-    # ---- accumulation ---------------------------------------------------------------------------
-
-    def _add(self, key: str, value: Tensor) -> None:
-        value = value.detach()
-        self._sums[key] = self._sums[key] + value if key in self._sums else value.clone()
-
-    def _take(self, prefix: str) -> dict[str, Tensor]:
-        out = {k[len(prefix) :]: v for k, v in self._sums.items() if k.startswith(prefix)}
-        for k in out:
-            del self._sums[prefix + k]
-        return out
-
-    def _constraint(self, batch: dict[str, Tensor], pred: Tensor) -> Tensor:
-        """(K, B) ``s`` of each member's prediction, with ``uᵀ J̇_c q̇`` for second-order members."""
-        qdd = self.normaliser.denormalise_y(pred)
-        k = pred.shape[0]
-        u, jc = batch["u"].expand(k, *batch["u"].shape), batch["jc"].expand(k, *batch["jc"].shape)
-        s = losses.contact_acceleration(qdd=qdd, u=u, jc=jc)
-        if bool(self.settings.second_order.any()):
-            jdot = batch["jdot_qd"].expand(k, *batch["jdot_qd"].shape)
-            s2 = losses.contact_acceleration(qdd=qdd, u=u, jc=jc, jdot_qd=jdot)
-            s = torch.where(self.settings.second_order.unsqueeze(-1), s2, s)
-        return s
+    def _log_members(self, metrics: Sequence[dict[str, Any]]) -> None:
+        """``self.log`` each member's scalar metrics under ``logged_name`` (nothing without a trainer)."""
+        if self._trainer is None:
+            return
+        for k, values in enumerate(metrics):
+            for key, value in values.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    self.log(logged_name(key, k, self.k), float(value), on_epoch=True)
 
     # ---- validation and test ----------------------------------------------------------------------
 
@@ -364,15 +363,17 @@ class MemberGroup(L.LightningModule):
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch
         err = (pred - batch["y"]) ** 2
-        self._add("val/sq", err.sum(dim=(1, 2)))
-        self._add("val/count", torch.full((), float(err[0].numel()), device=err.device))
+        self._sums.add("val/sq", err.sum(dim=(1, 2)))
+        self._sums.add("val/count", torch.full((), float(err[0].numel()), device=err.device))
         phi = batch["phi"].expand(pred.shape[0], -1)
-        self._add("val/viol", losses.violation_sums(self._constraint(batch, pred), phi=phi))
+        s = losses.members_contact_acceleration(self.normaliser.denormalise_y(pred), batch, self.settings.second_order)
+        self._sums.add("val/viol", losses.violation_sums(s, phi=phi))
 
     def on_validation_epoch_end(self) -> None:
-        sums = self._take("val/")
+        sums = self._sums.take("val/")
         if sums:
             self.val_metrics = validation_metrics(sums)
+            self._log_members(self.val_metrics)
 
     def on_test_epoch_start(self) -> None:
         self._test_batches = []
@@ -392,3 +393,4 @@ class MemberGroup(L.LightningModule):
             out = {**shared, "pred": preds[k], "qdd_pred": qdd_pred, "qdd_true": qdd_true}
             self.test_outputs.append(out)
             self.test_metrics.append(score_test_outputs(out, second_order=spec.second_order))
+        self._log_members([{f"test/{key}": value for key, value in m.items()} for m in self.test_metrics])

@@ -4,9 +4,11 @@ members' settings as tensors (``MemberSettings``), built once from the specs.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
+import hydra
 import torch
 from torch import Tensor, nn
 
@@ -31,10 +33,10 @@ class MemberSpec:
         projection: Project the prediction onto the constraint in the forward pass: ``"mass"``
             (the mass-matrix metric, Gauss's principle), ``"euclidean"``, or None (no projection).
         projection_warm_start: Epochs trained without the projection first (HardNet's warm start).
-        adaptive: An adaptive λ (``pgnn.modules.lambda_rules.Annealing`` or ``ReLoBRaLo``):
-            ``{"kind": ..., "start", "alpha", ...}``; None: λ follows the member's schedule.
-        seed: The member's seed (its ReLoBRaLo lookback draws are seeded from it).
-        hparams: The member's ``hyper_parameters`` in its checkpoints (see ``DynamicsModule``).
+        lambda_schedule: The λ schedule's config (``_target_`` a class of ``pgnn.modules.lambda_rules`` and
+            its parameters, as ``conf/lambda_schedule/`` without ``name``); None, or no penalty: λ = 0.
+        seed: The member's seed: its network's initial weights, minibatch order and ReLoBRaLo lookback
+            draws (None: initial weights from the global RNG, order and draws of seed 0).
     """
 
     use_penalty: bool
@@ -42,9 +44,19 @@ class MemberSpec:
     second_order: bool = False
     projection: str | None = None
     projection_warm_start: int = 0
-    adaptive: dict | None = None  # {"kind": "annealing" | "relobralo", its settings}: an adaptive λ
-    seed: int = 0  # the member's seed (ReLoBRaLo's lookback draws)
-    hparams: dict = field(default_factory=dict)
+    lambda_schedule: dict | None = None
+    seed: int | None = 0
+
+    @property
+    def draw_seed(self) -> int:
+        """The seed of the member's minibatch order and lookback draws (0 for a member without a seed)."""
+        return self.seed if self.seed is not None else 0
+
+    def build_schedule(self) -> Callable[[int], float] | None:
+        """The member's λ schedule, ``epoch -> λ`` (None: no penalty, or no schedule: λ = 0)."""
+        if not self.use_penalty or self.lambda_schedule is None:
+            return None
+        return hydra.utils.instantiate(self.lambda_schedule)
 
 
 @dataclass(frozen=True)
@@ -54,6 +66,13 @@ class AdamSettings:
     lr: float = 1e-3
     betas: tuple[float, float] = (0.9, 0.999)
     eps: float = 1e-8
+
+    def __post_init__(self) -> None:  # from a checkpoint's hyper-parameters the betas are a list
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+
+    def as_dict(self) -> dict:
+        """The settings as plain values (a group's ``optimizer`` hyper-parameter)."""
+        return {"lr": self.lr, "betas": list(self.betas), "eps": self.eps}
 
     def param_group(self) -> dict:
         """A ``torch.optim.Adam`` param group of these settings (for the members' checkpoints)."""
@@ -71,17 +90,20 @@ class AdamSettings:
         }
 
 
-def _adaptive_kinds(specs: Sequence[MemberSpec]) -> list[str | None]:
-    """Each member's adaptive kind (None: none, or no penalty); ValueError naming a kind that is neither rule.
+def adaptive_settings(schedule: Any) -> dict:
+    """An adaptive λ rule's settings for the member step (``{}`` for a schedule of the epoch alone, or None).
 
-    The penalty and the projection are settings, checked once where the config is
-    (``pgnn.training.checks``), before any data is generated.
+    ``{"kind": "annealing" | "relobralo", "start", "alpha", ...}``: ``pgnn.modules.lambda_rules.Annealing``
+    or ``ReLoBRaLo``; ValueError naming a kind that is neither rule.
     """
-    kinds = [(s.adaptive or {}).get("kind") if s.use_penalty else None for s in specs]
-    for kind in kinds:
-        if kind not in ADAPTIVE_KINDS:
-            raise ValueError(f"adaptive kind {kind!r} is not annealing or relobralo")
-    return kinds
+    kind = getattr(schedule, "adaptive", None)
+    if kind is None:
+        return {}
+    if kind not in ADAPTIVE_KINDS:
+        raise ValueError(f"adaptive kind {kind!r} is not annealing or relobralo")
+    names = ("update_every",) if kind == "annealing" else ("temperature", "expected_rho")
+    names = ("start", "alpha", *names)
+    return {"kind": kind, **{name: getattr(schedule, name) for name in names}}
 
 
 class MemberSettings(nn.Module):
@@ -92,9 +114,10 @@ class MemberSettings(nn.Module):
 
     Args:
         specs: Each member's spec.
+        schedules: Each member's λ schedule (``MemberSpec.build_schedule``; None: λ = 0).
 
     Raises:
-        ValueError: a spec's adaptive kind is neither annealing nor relobralo.
+        ValueError: a schedule's adaptive kind is neither annealing nor relobralo.
     """
 
     use_penalty: Tensor  # (K,) bool: the member's loss has L_IMP
@@ -108,10 +131,10 @@ class MemberSettings(nn.Module):
     relobralo_temperature: Tensor  # (K,) float: ReLoBRaLo's T (1 where none)
     lambda_start: Tensor  # (K,) float: the adaptive λ's start (0 where none)
 
-    def __init__(self, specs: Sequence[MemberSpec]) -> None:
+    def __init__(self, specs: Sequence[MemberSpec], schedules: Sequence[Any]) -> None:
         super().__init__()
-        kinds = _adaptive_kinds(specs)
-        adaptive = [s.adaptive or {} for s in specs]
+        adaptive = [adaptive_settings(schedule) for schedule in schedules]
+        kinds = [a.get("kind") for a in adaptive]
         squared = [s.penalty == "squared_hinge" for s in specs]
         projects = [s.projection is not None for s in specs]
         flags = {
@@ -142,6 +165,11 @@ class MemberSettings(nn.Module):
             second_order=any(s.second_order and (s.use_penalty or s.projection) for s in specs),
             projection=any(projects),
         )
+
+    def step_settings(self, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The member step's ``(K,)`` settings: these fixed ones and the group's ``state`` (λ, who is active, ...)."""
+        fixed = ("use_penalty", "squared_hinge", "second_order", "euclidean", "relobralo", "adaptive_alpha")
+        return {**{name: getattr(self, name) for name in (*fixed, "relobralo_temperature", "lambda_start")}, **state}
 
     def projected_at(self, epoch: int) -> Tensor:
         """(K,) bool: the members that project their predictions in ``epoch`` (past their warm start)."""

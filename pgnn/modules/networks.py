@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 
+import hydra
+import torch
 from torch import Tensor, nn
 
 
@@ -31,3 +33,15 @@ class MLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """Map standardised inputs ``x: (B, in_dim)`` to standardised outputs ``(B, out_dim)``."""
         return self.layers(x)
+
+
+def member_net(net: dict, seed: int | None) -> nn.Module:
+    """The network of config ``net`` (``_target_`` and its arguments) initialised under ``seed``.
+
+    The global RNG is left as it was; None: the initial weights are drawn from it.
+    """
+    if seed is None:
+        return hydra.utils.instantiate(net)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return hydra.utils.instantiate(net)

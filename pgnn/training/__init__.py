@@ -2,11 +2,12 @@
 
 Rooms: ``checks`` (every setting validated once, before any data or directory), ``identity`` (config
 hash, group key, run id), ``job`` (planning a job, claiming its directory, cleaning up a failed start),
-``build`` (data module, module, callbacks, trainer), ``group`` (training a group of members),
+``build`` (``build(cfg)``: the module and data module for your own training script; a group's data
+module, module, callbacks, trainer), ``group`` (training a group of members),
 ``record`` (results.json and the loggers' test scores), ``logs`` (what training says in the log).
 """
 
-from pgnn.training.build import build_datamodule
+from pgnn.training.build import build, build_datamodule
 from pgnn.training.checks import build_schedule, check_config, schedule_params
 from pgnn.training.group import train, train_group
 from pgnn.training.identity import MEMBER_SETTINGS, member_group_key, run_config_hash, run_id
@@ -17,6 +18,7 @@ from pgnn.training.record import hyperparameters
 __all__ = [
     "MEMBER_SETTINGS",
     "JobPlan",
+    "build",
     "build_datamodule",
     "build_schedule",
     "check_config",

@@ -1,4 +1,5 @@
-"""Building a group's Lightning objects from the members' configs: data module, module, callbacks, trainer."""
+"""Building the Lightning objects from configs: ``build`` (a module and data module for your own script),
+and a group's data module, module, callbacks and trainer for pgnn's training."""
 
 from __future__ import annotations
 
@@ -10,14 +11,21 @@ import lightning.pytorch as L
 from omegaconf import DictConfig, OmegaConf
 
 from pgnn.callbacks.figures import TestTrajectoryFigure
-from pgnn.callbacks.lambda_schedule import LambdaSchedules
 from pgnn.callbacks.members import CheckpointRule, MemberIO, Members, StoppingRule
 from pgnn.callbacks.progress import ProgressLog
 from pgnn.callbacks.throughput import Throughput
 from pgnn.data.datamodule import ContactDataModule
+from pgnn.errors import ConfigError
 from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.member_settings import MemberSpec
-from pgnn.training.checks import adam_settings, check_precision
+from pgnn.training.checks import (
+    adam_settings,
+    build_schedule,
+    check_config,
+    check_net_fits_data,
+    check_precision,
+    schedule_params,
+)
 from pgnn.training.job import Member
 
 # callbacks.* entries pgnn applies per member (pgnn.callbacks.members); any other entry with a
@@ -31,7 +39,7 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
         envs=cfg.scenario.envs,
         train=list(cfg.scenario.train),
         test=list(cfg.scenario.test),
-        data_dir=cfg.paths.data_dir,
+        data_dir=hydra.utils.to_absolute_path(str(cfg.paths.data_dir)),  # the original cwd's, also with chdir
         workers=cfg.workers,
         batch_size=cfg.data.batch_size,
         eval_batch_size=cfg.data.eval_batch_size,
@@ -45,63 +53,63 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
     )
 
 
-def build_module(members: list[Member], datamodule: ContactDataModule) -> MemberGroup:
-    """The members' networks stacked into one ``MemberGroup``, with the data's normaliser (after ``setup``).
+def build(cfg: DictConfig) -> tuple[MemberGroup, ContactDataModule]:
+    """The LightningModule and LightningDataModule of a training config, for a training script of your own.
 
-    Each network is initialised from its member's seed (seed 0 is a seed), after data loading, so a
-    cached and a generated dataset agree.
+    ``cfg`` is composed from pgnn's ``conf/`` (``hydra.compose(config_name="train", overrides=[...])``).
+    The config is checked and the data loaded (generated when not cached: the module's normaliser and
+    the recorded dataset hashes come from it). The module is a group of one member: it works with a
+    plain ``lightning.Trainer`` and Lightning's callbacks (``docs/training.md``).
+
+    Raises:
+        ConfigError: a bad setting (as ``python -m pgnn.train`` refuses it), or a baseline model
+            (``model.baseline``: fitted in closed form by ``pgnn.train``, not trained by a Trainer).
     """
-    cfg = members[0].cfg
-    nets, specs = [], []
-    for m in members:
-        if m.cfg.seed is not None:
-            L.seed_everything(m.cfg.seed, workers=True, verbose=False)
-        nets.append(hydra.utils.instantiate(m.cfg.model.net))
-        specs.append(_member_spec(m, datamodule))
+    check_config(cfg)
+    build_schedule(cfg)
+    adam_settings(cfg)
+    if OmegaConf.select(cfg, "model.baseline") is not None:
+        raise ConfigError(
+            f"model={cfg.model.baseline} is a baseline fitted in closed form, not a LightningModule: "
+            "python -m pgnn.train fits and tests it"
+        )
+    datamodule = build_datamodule(cfg)
+    datamodule.setup("fit")
+    check_net_fits_data(cfg, datamodule)
+    return build_module([cfg], datamodule), datamodule
+
+
+def build_module(cfgs: list[DictConfig], datamodule: ContactDataModule) -> MemberGroup:
+    """The runs of ``cfgs`` (one group: ``member_group_key``) as one ``MemberGroup``, with the data's normaliser.
+
+    ``datamodule`` is set up (its normaliser and hashes are the training data's). Each network is
+    initialised from its member's seed (seed 0 is a seed), whatever was drawn before.
+    """
+    cfg = cfgs[0]
     module = MemberGroup(
-        nets=nets,
-        specs=specs,
-        adam=adam_settings(cfg),
+        net=OmegaConf.to_container(cfg.model.net, resolve=True),
+        members=[_member_spec(c) for c in cfgs],
+        optimizer=adam_settings(cfg),
         batch_size=cfg.data.batch_size,
         compile_step=OmegaConf.select(cfg, "trainer.compile", default=True),
+        dataset_hashes={env: datamodule.hashes[env] for env in cfg.scenario.train},
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
-    datamodule.shuffle_seeds = [m.cfg.seed if m.cfg.seed is not None else 0 for m in members]
+    datamodule.shuffle_seeds = [spec.draw_seed for spec in module.specs]
     return module
 
 
-def _member_spec(m: Member, datamodule: ContactDataModule) -> MemberSpec:
-    projection = OmegaConf.select(m.cfg, "model.projection")
+def _member_spec(cfg: DictConfig) -> MemberSpec:
+    projection = OmegaConf.select(cfg, "model.projection")
     return MemberSpec(
-        use_penalty=bool(m.cfg.model.use_penalty),
-        penalty=m.cfg.model.loss.penalty,
-        second_order=bool(m.cfg.model.loss.second_order),
+        use_penalty=bool(cfg.model.use_penalty),
+        penalty=cfg.model.loss.penalty,
+        second_order=bool(cfg.model.loss.second_order),
         projection=None if projection is None else str(projection.metric),
         projection_warm_start=0 if projection is None else int(projection.warm_start_epochs),
-        adaptive=_adaptive_settings(m.schedule) if m.cfg.model.use_penalty else None,
-        seed=m.cfg.seed if m.cfg.seed is not None else 0,
-        hparams={
-            "projection": None if projection is None else str(projection.metric),
-            "use_penalty": bool(m.cfg.model.use_penalty),
-            "lambda_imp": float(m.schedule(0)),
-            "penalty": m.cfg.model.loss.penalty,
-            "second_order": bool(m.cfg.model.loss.second_order),
-            "net_cfg": OmegaConf.to_container(m.cfg.model.net, resolve=True),
-            "batch_size": int(m.cfg.data.batch_size),
-            "dataset_hashes": {env: datamodule.hashes[env] for env in m.cfg.scenario.train},
-        },
+        lambda_schedule=schedule_params(cfg) if cfg.model.use_penalty else None,
+        seed=cfg.seed,
     )
-
-
-def _adaptive_settings(schedule: Any) -> dict | None:
-    """An adaptive λ schedule's settings for the member step (None for a schedule of the epoch alone)."""
-    kind = getattr(schedule, "adaptive", None)
-    if kind is None:
-        return None
-    names = (
-        ("start", "alpha", "update_every") if kind == "annealing" else ("start", "alpha", "temperature", "expected_rho")
-    )
-    return {"kind": kind, **{name: getattr(schedule, name) for name in names}}
 
 
 def build_loggers(members: list[Member]) -> list[list[Any]]:
@@ -112,7 +120,7 @@ def build_loggers(members: list[Member]) -> list[list[Any]]:
 
 
 def build_callbacks(members: list[Member], loggers: list[list[Any]]) -> tuple[list[L.Callback], Members, Throughput]:
-    """The group's callbacks: λ schedules, the members' stopping and checkpoints, progress, throughput, figure.
+    """The group's callbacks: the members' stopping and checkpoints, progress, throughput, figure.
 
     Returns:
         (every callback, in order; the ``Members`` callback; the ``Throughput`` callback).
@@ -122,8 +130,7 @@ def build_callbacks(members: list[Member], loggers: list[list[Any]]) -> tuple[li
     io = [MemberIO(_checkpoint_dir(m), own, str(m.out_dir)) for m, own in zip(members, loggers, strict=True)]
     members_cb = Members(io=io, stopping=stopping, checkpointing=checkpointing)
     throughput = Throughput()
-    callbacks: list[L.Callback] = [LambdaSchedules([m.schedule if m.cfg.model.use_penalty else None for m in members])]
-    callbacks.append(members_cb)
+    callbacks: list[L.Callback] = [members_cb]
     if OmegaConf.select(cfg, "callbacks.progress_log") is not None:
         callbacks.append(ProgressLog(members=members_cb))
     callbacks.append(throughput)

@@ -104,14 +104,14 @@ def _checked_members(cfgs: list[DictConfig], outcomes: list[Outcome | None]) -> 
     for index, cfg in enumerate(cfgs):
         try:
             check_config(cfg)
-            schedule = build_schedule(cfg)
+            build_schedule(cfg)
             adam_settings(cfg)
             if cfg.resume is not None:
                 read_checkpoint(cfg.resume)  # a missing or truncated file fails here, naming it
         except ConfigError as err:
             outcomes[index] = err
             continue
-        members.append(Member(index, cfg, pathlib.Path(cfg.output_dir), run_config_hash(cfg), schedule))
+        members.append(Member(index, cfg, pathlib.Path(cfg.output_dir), run_config_hash(cfg)))
     return members
 
 
@@ -160,7 +160,7 @@ def _fit_and_test(
     members: list[Member], datamodule: ContactDataModule, t_start: float
 ) -> tuple[list[Outcome], dict[str, Any]]:
     """Train ``members`` as one stacked group (all new, or all resuming from one epoch), test, write results."""
-    module = build_module(members, datamodule)
+    module = build_module([m.cfg for m in members], datamodule)
     loggers = build_loggers(members)
     callbacks, members_cb, throughput = build_callbacks(members, loggers)
     trainer = build_trainer(members[0].cfg, callbacks)
@@ -197,7 +197,7 @@ def _fit(
     """``trainer.fit``, from the members' merged ``last.ckpt`` files when they resume."""
     resume_file = None
     if members[0].resume is not None:
-        merged = merge_member_checkpoints([read_checkpoint(m.resume) for m in members], module, members_cb.state_key)
+        merged = merge_member_checkpoints([read_checkpoint(m.resume) for m in members], members_cb.state_key)
         resume_file = pathlib.Path(members[0].resume).with_name(f".group-resume-{os.getpid()}.ckpt")
         write_checkpoint(merged, resume_file)
     try:

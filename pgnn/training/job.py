@@ -69,7 +69,6 @@ class Member:
     cfg: DictConfig
     out_dir: pathlib.Path
     config_hash: str
-    schedule: Any
     resume: str | None = None
     resume_epoch: int | None = None
 
