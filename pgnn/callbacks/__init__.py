@@ -1,1 +1,1 @@
-"""Lightning callbacks: λ schedules, test figures, throughput timing."""
+"""Lightning callbacks: the members' early stopping and checkpoints, epoch lines, test figures, throughput timing."""

@@ -1,8 +1,8 @@
 """λ_IMP rules: the schedules (pure: epoch -> λ) and the adaptive update rules (Annealing, ReLoBRaLo).
 
 A new schedule is one small class here with ``__call__(epoch) -> float`` and one YAML file in
-``conf/lambda_schedule/`` whose ``_target_`` points at it. ``pgnn.callbacks.lambda_schedule.LambdaSchedules``
-applies the schedules each epoch; an adaptive rule's ``update`` is applied by the member step itself
+``conf/lambda_schedule/`` whose ``_target_`` points at it. Each member of ``pgnn.modules.member_group.MemberGroup``
+applies its schedule at the start of every epoch; an adaptive rule's ``update`` is applied by the member step itself
 (``pgnn.modules.member_step``, ``pgnn.modules.member_group``).
 
 The constructors' errors name the config key, ``lambda_schedule.<parameter>``, and the value as given;
