@@ -13,6 +13,7 @@ import logging
 import pathlib
 from typing import Any
 
+import hydra
 from omegaconf import DictConfig
 
 from pgnn import locks
@@ -58,7 +59,8 @@ def plan_job(cfg: DictConfig) -> JobPlan:
 
 def on_job_failed(cfg: DictConfig) -> None:
     """After a job failed to start: remove its directory if it holds only bookkeeping (and parents left empty)."""
-    RunDir(pathlib.Path(cfg.output_dir)).remove_if_no_result(pathlib.Path(cfg.paths.output_dir))
+    outputs = hydra.utils.to_absolute_path(str(cfg.paths.output_dir))  # the original cwd's, also with chdir
+    RunDir(pathlib.Path(cfg.output_dir)).remove_if_no_result(pathlib.Path(outputs))
 
 
 @dataclasses.dataclass
