@@ -1,46 +1,50 @@
 """The Hydra apps' console scripts, ``pgnn-train`` and ``pgnn-generate`` (``[project.scripts]`` in pyproject.toml).
 
-``python -m pgnn.train`` runs ``pgnn/train.py`` as ``__main__``, and Hydra resolves its
-``@hydra.main(config_path="../conf")`` against that file: ``<checkout>/conf``. An installed command
-imports ``pgnn.train`` instead, and for a task function of an imported module Hydra resolves a relative
-``config_path`` inside the Python package (``pkg://conf``, which is no package), so ``pgnn.train:main``
-as an entry point finds no config. These entry points call the same ``main`` with Hydra's own
-``--config-path`` set to that same directory (a user's ``--config-path`` still wins: it comes later).
-The argparse commands (report, rollouts, export, bench) need none of this: their entry points are
-their modules' ``main``.
+Each runs its module exactly as ``python -m pgnn.train`` does: as ``__main__``, with the module's
+``__spec__``. That is what makes Hydra find the configs: for the task function of a ``__main__``
+module, ``@hydra.main(config_path="../conf")`` is resolved against the module's file
+(``<checkout>/conf``); for one imported from an installed module (a plain ``pgnn.train:main`` entry
+point) it is resolved inside the Python package (``pkg://conf``, which is no package) and nothing is
+found. ``sys.argv[0]`` stays the command's path, so Hydra's completion install script
+(``pgnn-train -sc install=bash``) names the command. The argparse commands (report, rollouts, export,
+bench) need none of this: their entry points are their modules' ``main``.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import pathlib
 import sys
-from collections.abc import Callable
 
 # <checkout>/conf: what config_path="../conf" names from pgnn/train.py and pgnn/generate.py
 CONF = pathlib.Path(__file__).resolve().parent.parent / "conf"
 
 
-def _run_hydra_app(main: Callable[[], object]) -> None:
+def run_as_main(module: str) -> None:
+    """Run ``module`` as ``python -m <module>`` would, keeping ``sys.argv``; exit 2 with one line without conf/."""
     if not CONF.is_dir():  # a wheel (pip install . without -e) holds pgnn/, not the checkout's conf/
         print(
             f"error: pgnn's Hydra configs are not at {CONF}: install pgnn from its checkout with "
-            f"pip install -e ., or run python -m {main.__module__} in the checkout",
+            f"pip install -e ., or run python -m {module} in the checkout",
             file=sys.stderr,
         )
         sys.exit(2)
-    sys.argv[1:1] = [f"--config-path={CONF}"]
-    main()
+    spec = importlib.util.find_spec(module)
+    main = importlib.util.module_from_spec(spec)
+    main.__name__ = "__main__"  # its `if __name__ == "__main__": main()` runs, as under python -m
+    previous = sys.modules["__main__"]
+    sys.modules["__main__"] = main  # pickle and the ensemble launcher find its task function by this module
+    try:
+        exec(spec.loader.get_code(module), main.__dict__)  # what runpy does for python -m
+    finally:
+        sys.modules["__main__"] = previous
 
 
 def train() -> None:
     """``pgnn-train``: ``python -m pgnn.train``."""
-    from pgnn.train import main
-
-    _run_hydra_app(main)
+    run_as_main("pgnn.train")
 
 
 def generate() -> None:
     """``pgnn-generate``: ``python -m pgnn.generate``."""
-    from pgnn.generate import main
-
-    _run_hydra_app(main)
+    run_as_main("pgnn.generate")

@@ -7,6 +7,7 @@ Expected completions are read from ``conf/`` (a config group's options are its Y
 from __future__ import annotations
 
 import importlib.metadata
+import json
 import os
 import pathlib
 import subprocess
@@ -125,6 +126,49 @@ def test_bash_completes_pgnn_train_from_another_directory(tmp_path):
     assert done.returncode == 0, done.stderr
     assert set(done.stdout.split()) == options("model"), done.stdout + done.stderr
     assert list(tmp_path.iterdir()) == []  # completing runs nothing and writes nothing
+
+
+PROBE = """
+import json, pickle, sys
+
+def main():
+    pass
+
+if __name__ == "__main__":
+    here = sys.modules["__main__"]
+    print(json.dumps({
+        "name": __name__, "spec": __spec__.name, "main_is_here": here.main is main, "function_module": main.__module__,
+        "pickles_by_name": pickle.loads(pickle.dumps(main)) is main, "argv0": sys.argv[0],
+    }))
+"""
+
+
+def test_a_hydra_script_runs_its_module_as_python_m_does(tmp_path, monkeypatch, capsys):
+    """``run_as_main`` against Python's own ``python -m`` on the same module: the same ``__main__``, argv[0] kept."""
+    (tmp_path / "probe_cli.py").write_text(PROBE)
+    done = subprocess.run(
+        [sys.executable, "-m", "probe_cli"], cwd=tmp_path, capture_output=True, text=True, timeout=HANG_GUARD_S
+    )
+    assert done.returncode == 0, done.stderr
+    python_m = json.loads(done.stdout)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(sys, "argv", ["/somewhere/bin/pgnn-probe"])
+    main_before = sys.modules["__main__"]
+    pgnn.console_scripts.run_as_main("probe_cli")
+    ours = json.loads(capsys.readouterr().out)
+    assert sys.modules["__main__"] is main_before  # given back
+    assert python_m.pop("argv0") == str(tmp_path / "probe_cli.py") and ours.pop("argv0") == "/somewhere/bin/pgnn-probe"
+    assert (
+        ours
+        == python_m
+        == {
+            "name": "__main__",
+            "spec": "probe_cli",
+            "main_is_here": True,
+            "function_module": "__main__",
+            "pickles_by_name": True,
+        }
+    )
 
 
 @pytest.mark.parametrize("name", sorted(ARGPARSE))
