@@ -1,9 +1,12 @@
 """Export a trained model for use outside pgnn: ``python -m pgnn.export CKPT --format onnx|torchscript [--out PATH]``.
 
-The exported model takes physical inputs ``q, qd, tau: (B, 7)`` (rad, rad/s, N m), ``u: (B, 3)``
-(unit contact normal), ``phi: (B,)`` (contact flag 0/1), all float32, and returns ``qdd: (B, 7)`` in
-rad/s^2; the normaliser is inside, the batch size is free. A JSON sidecar ``<out>.json`` describes
-the inputs and output, the source checkpoint, the datasets it was trained on and the versions.
+The exported model takes physical inputs ``q, qd, tau: (batch, 7)`` (rad, rad/s, N m), ``u: (batch, 3)``
+(unit contact normal), ``phi: (batch,)`` (contact flag 0/1), all float64, and returns ``qdd: (batch, 7)``
+in rad/s^2, float64; the normaliser is inside, the batch size is free. float64 is what a controller
+holds (MuJoCo's state, numpy's default, the datasets): the model takes it as it is and casts to the
+checkpoint's precision (float32 unless trained with ``trainer.precision=64-true``) inside, so no caller
+has to cast. A JSON sidecar ``<out>.json`` describes the inputs and output (names, shapes with the
+graph's own dimension names, dtypes, units), the source checkpoint, the datasets and the versions.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from typing import Any, NoReturn
 
 import torch
 from omegaconf import OmegaConf
-from torch import Tensor
+from torch import Tensor, nn
 
 from pgnn.atomic import write_json_atomic
 from pgnn.errors import CheckpointError, ConfigError
@@ -33,8 +36,10 @@ from pgnn.run_dir import RunDir
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}  # format -> default file suffix
 ONNX_OPSET = 18  # pinned so the file does not change with the torch version; onnxruntime >= 1.18 runs it
-SIDECAR_VERSION = 1
-# (name, width or None for (B,), units, meaning): the exported model's inputs, in order
+SIDECAR_VERSION = 2  # 2: float64 inputs and output (1: float32), the batch dimension named "batch" (1: "B")
+BATCH_DIM = "batch"  # the batch dimension's name, in the ONNX graph and in the sidecar
+DTYPE = torch.float64  # the exported model's inputs and output
+# (name, width or None for (batch,), units, meaning): the exported model's inputs, in order
 INPUTS = (
     ("q", "n", "rad", "joint positions"),
     ("qd", "n", "rad/s", "joint velocities"),
@@ -73,7 +78,7 @@ def export(checkpoint: str | os.PathLike, *, fmt: str, out: str | os.PathLike | 
             f"checkpoint {str(checkpoint)!r} is a projected model ({module.projection} metric): its prediction needs "
             "J_c and M⁻¹J_cᵀu as inputs, which the exported (q, qd, tau, u, phi) model does not take; not exported"
         )
-    physical = PhysicalDynamics(module.net, module.normaliser).eval()
+    physical = Float64Interface(PhysicalDynamics(module.net, module.normaliser)).eval()
     n = module.normaliser.y_mean.numel()
     if module.normaliser.x_mean.numel() != 3 * n + 4:
         raise CheckpointError(
@@ -88,6 +93,25 @@ def export(checkpoint: str | os.PathLike, *, fmt: str, out: str | os.PathLike | 
     return out
 
 
+class Float64Interface(nn.Module):
+    """``physical`` with float64 inputs and output: it computes in the checkpoint's precision (its normaliser's
+    dtype; ``PhysicalDynamics`` casts the concatenated inputs), the exported graph casts in and out.
+    """
+
+    def __init__(self, physical: PhysicalDynamics) -> None:
+        super().__init__()
+        self.physical = physical
+
+    def forward(self, q: Tensor, qd: Tensor, tau: Tensor, u: Tensor, phi: Tensor) -> Tensor:
+        return self.physical(q, qd, tau, u, phi).to(torch.float64)
+
+
+def _assert_close(exported: Tensor, reference: Tensor, physical: Float64Interface) -> None:
+    """Equal within the tolerance of the precision the model computes in (float64 output, float32 arithmetic)."""
+    dtype = physical.physical.normaliser.x_mean.dtype
+    torch.testing.assert_close(exported.to(dtype), reference.to(dtype))
+
+
 def sidecar_path(out: str | os.PathLike) -> pathlib.Path:
     """The sidecar of the model file ``out``: ``<out>.json``."""
     out = pathlib.Path(out)
@@ -97,9 +121,9 @@ def sidecar_path(out: str | os.PathLike) -> pathlib.Path:
 def _example_inputs(normaliser: Normaliser, n: int) -> tuple[Tensor, ...]:
     """A batch of plausible physical inputs (around the training statistics) to trace and check with."""
     z = torch.randn(_EXAMPLE_BATCH, 3 * n + 4, generator=torch.Generator().manual_seed(0))
-    x = normaliser.x_mean + normaliser.x_std * z
+    x = (normaliser.x_mean + normaliser.x_std * z).to(DTYPE)  # the example's dtype is the graph's input type
     q, qd, tau, u = x[:, :n], x[:, n : 2 * n], x[:, 2 * n : 3 * n], x[:, 3 * n : 3 * n + 3]
-    phi = (torch.arange(_EXAMPLE_BATCH) % 2).float()  # free and in contact
+    phi = (torch.arange(_EXAMPLE_BATCH) % 2).to(DTYPE)  # free and in contact
     return q.contiguous(), qd.contiguous(), tau.contiguous(), u.contiguous(), phi
 
 
@@ -115,9 +139,9 @@ def _require_onnx() -> None:
         ) from err
 
 
-def _export_onnx(physical: PhysicalDynamics, example: tuple[Tensor, ...], path: pathlib.Path) -> int:
+def _export_onnx(physical: Float64Interface, example: tuple[Tensor, ...], path: pathlib.Path) -> int:
     """Write ``physical`` as ONNX to ``path``; returns the opset written."""
-    batch = torch.export.Dim("batch", min=1)
+    batch = torch.export.Dim(BATCH_DIM, min=1)
     names = [name for name, *_ in INPUTS]
     # All inputs share the batch: one named Dim on q, the others DYNAMIC (torch.export unifies them
     # through the concatenation), so the exporter does not warn about the same name given five times.
@@ -136,12 +160,27 @@ def _export_onnx(physical: PhysicalDynamics, example: tuple[Tensor, ...], path: 
             dynamo=True,
             verbose=False,
         )
-    torch.testing.assert_close(program(*example)[0], physical(*example))  # runs it in onnxruntime
+    _assert_close(program(*example)[0], physical(*example), physical)  # runs it in onnxruntime
     program.save(str(path), external_data=False)  # weights in the one file: self-contained
+    _check_graph_interface(path, n=int(example[0].shape[1]))
     return int(program.model.opset_imports[""])
 
 
-def _export_torchscript(physical: PhysicalDynamics, example: tuple[Tensor, ...], path: pathlib.Path) -> None:
+def _check_graph_interface(path: pathlib.Path, *, n: int) -> None:
+    """The written graph's inputs and output are what the sidecar says: names, dimension names, float64."""
+    import onnx
+
+    graph = onnx.load(str(path)).graph
+    written = [
+        (v.name, [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim], v.type.tensor_type.elem_type)
+        for v in [*graph.input, *graph.output]
+    ]
+    said = [(t["name"], t["shape"], onnx.TensorProto.DOUBLE) for t in _tensors(n)]
+    if written != said:  # torch.onnx named or typed them otherwise: a pgnn bug, not a file to hand out
+        raise RuntimeError(f"the exported ONNX graph's interface {written} is not the sidecar's {said}")
+
+
+def _export_torchscript(physical: Float64Interface, example: tuple[Tensor, ...], path: pathlib.Path) -> None:
     """Write ``physical`` as TorchScript to ``path`` (scripted, not traced)."""
     # torch.jit.script, not trace: scripting compiles the code, so a future model with branches
     # (e.g. on phi) keeps them, where a trace would freeze the path the example took. torch 2.14
@@ -150,25 +189,35 @@ def _export_torchscript(physical: PhysicalDynamics, example: tuple[Tensor, ...],
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=FutureWarning)
         scripted = torch.jit.script(physical)
-        torch.testing.assert_close(scripted(*example), physical(*example))
+        _assert_close(scripted(*example), physical(*example), physical)
         torch.jit.save(scripted, str(path))
+
+
+def _tensors(n: int) -> list[dict[str, Any]]:
+    """The sidecar's description of the inputs, in order, and the output (last)."""
+
+    def tensor(name: str, width: int | str | None, units: str, meaning: str) -> dict[str, Any]:
+        shape = [BATCH_DIM] if width is None else [BATCH_DIM, n if width == "n" else width]
+        dtype = str(DTYPE).removeprefix("torch.")
+        return {"name": name, "shape": shape, "dtype": dtype, "units": units, "description": meaning}
+
+    return [tensor(*spec) for spec in (*INPUTS, OUTPUT)]
 
 
 def _sidecar(
     checkpoint: pathlib.Path, module: DynamicsModule, *, fmt: str, out: pathlib.Path, n: int, opset: int | None
 ) -> dict[str, Any]:
-    def tensor(name: str, width: int | str | None, units: str, meaning: str) -> dict[str, Any]:
-        shape = ["B"] if width is None else ["B", n if width == "n" else width]
-        return {"name": name, "shape": shape, "dtype": "float32", "units": units, "description": meaning}
-
     hashes = module.hparams.get("dataset_hashes")  # None in checkpoints written before it was kept
+    *inputs, output = _tensors(n)
     return {
         "sidecar_version": SIDECAR_VERSION,
         "format": fmt,
         "file": out.name,
-        "inputs": [tensor(*spec) for spec in INPUTS],
-        "outputs": [tensor(*OUTPUT)],
-        "batch": "B is dynamic: any B >= 1",
+        "inputs": inputs,
+        "outputs": [output],
+        "batch": f"dimension {BATCH_DIM!r} is dynamic: any size >= 1",
+        # the network's own precision: inputs are cast to it inside the model, the output back to float64
+        "compute_dtype": str(module.normaliser.x_mean.dtype).removeprefix("torch."),
         "onnx_opset": opset,
         "source_checkpoint": str(checkpoint.resolve()),
         "model_name": _model_name(checkpoint),

@@ -1,4 +1,5 @@
-"""``python -m pgnn.export``: a real (tiny) trained model, exported and run where pgnn is not imported."""
+"""``python -m pgnn.export``: a real (tiny) trained model, exported and run where pgnn is not imported, on the
+datasets' own float64 arrays."""
 
 import json
 import os
@@ -22,6 +23,7 @@ FIELDS = ("q", "qd", "tau", "u", "phi")
 # are near 0, where a relative tolerance means nothing. The reference's largest |q̈| is checked to be
 # large enough that 1e-5 is a few float32 ulps of it, not a trivial bound.
 ATOL = 1e-5
+ORT_TYPES = {"float64": "double", "float32": "float"}  # numpy's dtype name -> onnxruntime's element type
 
 # Runs in a fresh interpreter: pgnn (and, for ONNX, torch) cannot be imported there at all, and
 # neither may be in sys.modules at the end. argv: model file, npz of input batches, npz to write.
@@ -94,7 +96,8 @@ def batches(trained):
     _, dm = trained
     a = dm.datasets[ENV].arrays
     rows = np.isin(a["traj"], dm.splits[ENV].test)
-    full = {f: a[f][rows].astype(np.float32) for f in FIELDS}
+    assert {a[f].dtype for f in FIELDS} == {np.dtype(np.float64)}  # the datasets' dtype, given as it is
+    full = {f: a[f][rows] for f in FIELDS}
     if not (full["phi"] == 0).any():  # the flat env has no free samples: add the same states as free ones
         free = {**full, "u": np.zeros_like(full["u"]), "phi": np.zeros_like(full["phi"])}
         full = {f: np.concatenate([full[f], free[f]]) for f in FIELDS}
@@ -135,19 +138,38 @@ def test_exported_model_matches_predict_without_pgnn(trained, exported, batches,
     for name, fields in batches.items():
         ref = reference(results, fields)
         assert outputs[name].shape == ref.shape == (len(fields["q"]), 7)
-        assert outputs[name].dtype == np.float32
+        assert outputs[name].dtype == np.float64  # float64 in, float64 out
         np.testing.assert_allclose(outputs[name], ref, rtol=0, atol=ATOL, err_msg=f"{fmt}, batch {name}")
     assert np.abs(reference(results, batches["test"])).max() > 0.1
-    if fmt == "onnx":  # the graph itself declares the batch symbolic
-        assert [(n, s[1:], t) for n, s, t in info["inputs"]] == [
-            ("q", [7], "tensor(float)"),
-            ("qd", [7], "tensor(float)"),
-            ("tau", [7], "tensor(float)"),
-            ("u", [3], "tensor(float)"),
-            ("phi", [], "tensor(float)"),
+    if fmt == "onnx":  # onnxruntime's view of the graph: what the sidecar says, the batch symbolic
+        sidecar = json.loads(export_mod.sidecar_path(exported[fmt]).read_text())
+        said = [(t["name"], t["shape"], f"tensor({ORT_TYPES[t['dtype']]})") for t in sidecar["inputs"]]
+        assert [tuple(i) for i in info["inputs"]] == said
+        assert [tuple(o) for o in info["outputs"]] == [
+            (o["name"], o["shape"], "tensor(double)") for o in sidecar["outputs"]
         ]
         assert all(isinstance(s[0], str) for _, s, _ in info["inputs"] + info["outputs"])
-        assert info["outputs"][0][0] == "qdd"
+
+
+def test_onnx_graph_has_the_sidecars_dimension_names_and_dtypes(exported):
+    """Each input and output of the .onnx file, read with onnx: its dim_param / dim_value and type are the sidecar's."""
+    import onnx  # the export extra (dev includes it)
+
+    graph = onnx.load(str(exported["onnx"])).graph
+    written = [
+        (v.name, [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim], v.type.tensor_type.elem_type)
+        for v in [*graph.input, *graph.output]
+    ]
+    sidecar = json.loads(export_mod.sidecar_path(exported["onnx"]).read_text())
+    described = [
+        (t["name"], t["shape"], onnx.helper.np_dtype_to_tensor_dtype(np.dtype(t["dtype"])))
+        for t in [*sidecar["inputs"], *sidecar["outputs"]]
+    ]
+    assert written == described
+    assert all(isinstance(shape[0], str) and shape[0] for _, shape, _ in written)  # symbolic, named
+    assert len({shape[0] for _, shape, _ in written}) == 1  # one batch dimension shared by all
+    torchscript = json.loads(export_mod.sidecar_path(exported["torchscript"]).read_text())
+    assert torchscript["inputs"] == sidecar["inputs"] and torchscript["outputs"] == sidecar["outputs"]
 
 
 @pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
@@ -155,14 +177,18 @@ def test_sidecar_describes_the_model_and_its_data(trained, exported, fmt):
     results, _ = trained
     sidecar = json.loads(export_mod.sidecar_path(exported[fmt]).read_text())
     assert sidecar["format"] == fmt and sidecar["file"] == exported[fmt].name
+    batch = sidecar["inputs"][0]["shape"][0]  # its name is the graph's (test_onnx_graph_has_the_sidecars_...)
     assert [(i["name"], i["shape"], i["dtype"], i["units"]) for i in sidecar["inputs"]] == [
-        ("q", ["B", 7], "float32", "rad"),
-        ("qd", ["B", 7], "float32", "rad/s"),
-        ("tau", ["B", 7], "float32", "N m"),
-        ("u", ["B", 3], "float32", "1"),
-        ("phi", ["B"], "float32", "1"),
+        ("q", [batch, 7], "float64", "rad"),
+        ("qd", [batch, 7], "float64", "rad/s"),
+        ("tau", [batch, 7], "float64", "N m"),
+        ("u", [batch, 3], "float64", "1"),
+        ("phi", [batch], "float64", "1"),
     ]
-    assert [(o["name"], o["shape"], o["units"]) for o in sidecar["outputs"]] == [("qdd", ["B", 7], "rad/s^2")]
+    assert [(o["name"], o["shape"], o["dtype"], o["units"]) for o in sidecar["outputs"]] == [
+        ("qdd", [batch, 7], "float64", "rad/s^2")
+    ]
+    assert sidecar["compute_dtype"] == "float32" and sidecar["sidecar_version"] == 2
     assert sidecar["source_checkpoint"] == str(pathlib.Path(results["checkpoint"]).resolve())
     assert sidecar["model_name"] == results["model"] == "pgnn"
     assert sidecar["dataset_hashes"] == {ENV: results["dataset_hashes"][ENV]}
