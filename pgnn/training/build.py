@@ -67,7 +67,6 @@ def build(cfg: DictConfig) -> tuple[MemberGroup, ContactDataModule]:
     """
     check_config(cfg)
     build_schedule(cfg)
-    adam_settings(cfg)
     if OmegaConf.select(cfg, "model.baseline") is not None:
         raise ConfigError(
             f"model={cfg.model.baseline} is a baseline fitted in closed form, not a LightningModule: "

@@ -69,6 +69,7 @@ def check_config(cfg: DictConfig) -> None:
     if not isinstance(OmegaConf.select(cfg, "trainer.compile", default=True), bool):
         raise ConfigError(f"trainer.compile = {cfg.trainer.compile!r} is invalid: true or false")
     _check_callbacks(cfg)
+    adam_settings(cfg)  # model.optimizer: what torch.optim.Adam refuses
 
 
 def _check_callbacks(cfg: DictConfig) -> None:

@@ -22,7 +22,7 @@ from pgnn.modules.baselines import fit_and_test_baseline
 from pgnn.modules.checkpoint import merge_member_checkpoints, read_checkpoint, write_checkpoint
 from pgnn.modules.member_group import MemberGroup
 from pgnn.training.build import build_callbacks, build_datamodule, build_loggers, build_module, build_trainer
-from pgnn.training.checks import adam_settings, build_schedule, check_config, check_net_fits_data
+from pgnn.training.checks import build_schedule, check_config, check_net_fits_data
 from pgnn.training.identity import member_group_key, run_config_hash
 from pgnn.training.job import Member, claim
 from pgnn.training.logs import log_data, log_run
@@ -105,7 +105,6 @@ def _checked_members(cfgs: list[DictConfig], outcomes: list[Outcome | None]) -> 
         try:
             check_config(cfg)
             build_schedule(cfg)
-            adam_settings(cfg)
             if cfg.resume is not None:
                 read_checkpoint(cfg.resume)  # a missing or truncated file fails here, naming it
         except ConfigError as err:
