@@ -158,7 +158,7 @@ def test_pgnn_resumes_a_plain_trainers_checkpoint_as_its_own(tmp_path, data_dir)
     module, datamodule = build(_cfg(data_dir, *overrides[:1], "lambda_schedule=warm"))
     last = ModelCheckpoint(dirpath=tmp_path / "plain", save_last=True)
     _trainer(tmp_path / "plain", max_epochs=1, callbacks=[last]).fit(module, datamodule=datamodule)
-    resumed, objects = run(
+    resumed, _ = run(
         tmp_path / "resumed", data_dir, *overrides, "trainer.max_epochs=2", f"resume={tmp_path / 'plain' / 'last.ckpt'}"
     )
     assert resumed["epochs_run"] == 2 and resumed["resumed_from"].endswith("last.ckpt")
