@@ -10,16 +10,33 @@ files, job names, working directories).
 
 from __future__ import annotations
 
+import copy
+
+from hydra import version
 from hydra.core.plugins import Plugins
+from hydra.core.singleton import Singleton
 from hydra.plugins.launcher import Launcher
 from hydra.test_utils.launcher_common_tests import (
     BatchedSweeperTestSuite,
     IntegrationTestSuite,
     LauncherTestSuite,
 )
-from pytest import mark
+from pytest import fixture, mark
 
 from hydra_plugins.pgnn_ensemble_launcher.ensemble_launcher import EnsembleLauncher
+
+
+@fixture(autouse=True)
+def version_base_of_a_fresh_process():
+    """The suites' apps set no ``version_base``, so they expect Hydra's default for a process where none was
+    set (1.1: ``hydra.job.chdir`` true). It is process-wide: every ``hydra.compose``/``initialize`` of the
+    other tests in this session set it to 1.3 (a job then stays in the working directory and the suites'
+    checks of its log file fail). Set as a fresh process has it, and restored after, as Hydra's own
+    ``hydra_restore_singletons`` restores singletons."""
+    state = copy.deepcopy(Singleton.get_state())
+    version.setbase("1.1")
+    yield
+    Singleton.set_state(state)
 
 
 def test_discovery() -> None:

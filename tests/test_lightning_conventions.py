@@ -70,7 +70,8 @@ def test_a_plain_trainer_with_lightnings_callbacks_fits_stops_checkpoints_and_te
     norm = datamodule.normaliser
     physical = test["x"][:5] * norm.x_std + norm.x_mean  # (q, qd, tau, u, phi) in physical units
     q, qd, tau, u, phi = physical[:, :7], physical[:, 7:14], physical[:, 14:21], physical[:, 21:24], physical[:, 24]
-    torch.testing.assert_close(scripted(q, qd, tau, u, phi), model.predict(q, qd, tau, u, phi), rtol=1e-5, atol=1e-4)
+    exported = scripted(*(t.double() for t in (q, qd, tau, u, phi)))  # an export takes and returns float64
+    torch.testing.assert_close(exported, model.predict(q, qd, tau, u, phi).double(), rtol=1e-5, atol=1e-4)
 
 
 def test_resuming_a_plain_trainers_checkpoint_continues_epochs_and_adam(tmp_path, data_dir):
