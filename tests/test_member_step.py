@@ -32,7 +32,7 @@ from pgnn import training
 from pgnn.data.datamodule import TensorBatches
 from pgnn.errors import ConfigError, NonFiniteLossError
 from pgnn.modules import losses
-from pgnn.modules.checkpoint import member_torch_state, read_checkpoint
+from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.member_settings import MemberSpec
@@ -114,8 +114,21 @@ def _assert_close(actual, expected, what=""):
     torch.testing.assert_close(actual, expected, rtol=1e-5, atol=atol, msg=lambda m: f"{what}: {m}")
 
 
+def _as_torch_adam(group: MemberGroup, k: int) -> tuple[dict[str, torch.Tensor], dict]:
+    """Member ``k`` as one MLP's ``state_dict`` (``net.*``) and a ``torch.optim.Adam`` ``state_dict``."""
+    state = {f"net.{key}": value for key, value in group.net.member_state_dict(k).items()}
+    adam_state = {}
+    for index, (stacked, _) in enumerate(group.net.member_parameter_names()):
+        adam_state[index] = {
+            "step": group.adam_step[k].detach().cpu().clone(),
+            "exp_avg": group.net.member_layout(stacked, getattr(group, f"exp_avg_{stacked}")[k]).clone(),
+            "exp_avg_sq": group.net.member_layout(stacked, getattr(group, f"exp_avg_sq_{stacked}")[k]).clone(),
+        }
+    return state, {"state": adam_state, "param_groups": [{"lr": group.adam.lr, "params": list(adam_state)}]}
+
+
 def _assert_member_is(group: MemberGroup, k: int, net: MLP, optimiser: torch.optim.Adam) -> None:
-    state, adam = member_torch_state(group, k)
+    state, adam = _as_torch_adam(group, k)
     for name, p in net.state_dict().items():
         _assert_close(state[f"net.{name}"], p, f"member {k} {name}")
     reference = optimiser.state_dict()

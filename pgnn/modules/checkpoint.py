@@ -117,18 +117,3 @@ def merge_member_checkpoints(checkpoints: list[dict], members_key: str) -> dict:
         "hyper_parameters": {**first["hyper_parameters"], "members": members},
         "callbacks": {**first.get("callbacks", {}), members_key: {"members": records}},
     }
-
-
-def member_torch_state(group: MemberGroup, k: int) -> tuple[dict[str, torch.Tensor], dict]:
-    """Member ``k`` of ``group`` as one network's ``state_dict`` (``DynamicsModule``'s) and ``torch.optim.Adam``'s."""
-    state = {f"net.{key}": value for key, value in group.net.member_state_dict(k).items()}
-    state.update({f"normaliser.{key}": value.clone() for key, value in group.normaliser.state_dict().items()})
-    adam_state = {}
-    for index, (stacked, _) in enumerate(group.net.member_parameter_names()):
-        adam_state[index] = {
-            "step": group.adam_step[k].detach().cpu().clone(),
-            "exp_avg": group.net.member_layout(stacked, getattr(group, f"exp_avg_{stacked}")[k]).clone(),
-            "exp_avg_sq": group.net.member_layout(stacked, getattr(group, f"exp_avg_sq_{stacked}")[k]).clone(),
-        }
-    param_group = {**group.adam.param_group(), "params": list(adam_state)}
-    return state, {"state": adam_state, "param_groups": [param_group]}

@@ -74,21 +74,6 @@ class AdamSettings:
         """The settings as plain values (a group's ``optimizer`` hyper-parameter)."""
         return {"lr": self.lr, "betas": list(self.betas), "eps": self.eps}
 
-    def param_group(self) -> dict:
-        """A ``torch.optim.Adam`` param group of these settings (for the members' checkpoints)."""
-        return {
-            "lr": self.lr,
-            "betas": self.betas,
-            "eps": self.eps,
-            "weight_decay": 0,
-            "amsgrad": False,
-            "maximize": False,
-            "foreach": None,
-            "capturable": False,
-            "differentiable": False,
-            "fused": None,
-        }
-
 
 def adaptive_settings(schedule: Any) -> dict:
     """An adaptive λ rule's settings for the member step (``{}`` for a schedule of the epoch alone, or None).

@@ -71,15 +71,6 @@ class StackedMLP(nn.Module):
             for stacked, mlp in self.member_parameter_names()
         }
 
-    @torch.no_grad()
-    def load_member_state_dict(self, k: int, state: dict[str, Tensor]) -> None:
-        """Set member ``k`` from an ``MLP.state_dict()`` (as ``member_state_dict`` returns)."""
-        names = self.member_parameter_names()
-        if set(state) != {mlp for _, mlp in names}:
-            raise ValueError(f"member state has keys {sorted(state)}, expected {sorted(mlp for _, mlp in names)}")
-        for stacked, mlp in names:
-            getattr(self, stacked)[k].copy_(self.stacked_layout(stacked, state[mlp]))
-
     def member_parameter_names(self) -> list[tuple[str, str]]:
         """(stacked parameter name, MLP parameter name) in ``MLP.parameters()`` order."""
         pairs = []
@@ -90,7 +81,3 @@ class StackedMLP(nn.Module):
     def member_layout(self, name: str, value: Tensor) -> Tensor:
         """Member slice ``value`` of stacked parameter ``name`` in the MLP's layout (weights transposed)."""
         return value.t().contiguous() if name.startswith("weight") else value[0]
-
-    def stacked_layout(self, name: str, value: Tensor) -> Tensor:
-        """Inverse of ``member_layout``: an MLP-layout tensor as member slice of ``name``."""
-        return value.t() if name.startswith("weight") else value.unsqueeze(0)
