@@ -24,15 +24,14 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.data.dataset import config_hash
 from pgnn.errors import ConfigError
-from pgnn.modules.baselines import baseline_predictor
 from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.predictors import baseline_predict, network_predictor
 from pgnn.reporting.collect import Run
 from pgnn.results import ROLLOUTS_FORMAT_VERSION
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
@@ -114,9 +113,9 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
     per_env = {}
     for env in cfg.scenario.test:
         if network is not None:
-            predict = _network_predictor(network)
+            predict = network_predictor(network, build_scene(datamodule.envs[env]))
         else:
-            predict = _baseline_predictor(str(baseline), datamodule, env=env)
+            predict = baseline_predict(str(baseline), datamodule, env=env)
         per_env[env] = _roll_out_env(datamodule, env, predict, trajectories)
     rollouts = {
         "format_version": ROLLOUTS_FORMAT_VERSION,
@@ -264,47 +263,6 @@ def _evaluate_or_error(run_dir: pathlib.Path, trajectories: int | None) -> dict 
         return evaluate_run(run_dir, trajectories=trajectories)
     except ConfigError as err:
         return err
-
-
-def _network_predictor(network: DynamicsModule) -> Predict:
-    """``DynamicsModule.predict`` on numpy float64 arrays (the network computes in float32).
-
-    The contact geometry goes to a projected model only: the others do not read it.
-    """
-    projected = network.projection is not None
-
-    def predict(
-        q: np.ndarray,
-        qd: np.ndarray,
-        tau: np.ndarray,
-        u: np.ndarray,
-        phi: np.ndarray,
-        *,
-        jc: np.ndarray,
-        minv_a: np.ndarray,
-        jdot_qd: np.ndarray,
-    ) -> np.ndarray:
-        inputs = [_tensor(a) for a in (q, qd, tau, u, phi)]
-        contact = {"jc": _tensor(jc), "minv_a": _tensor(minv_a), "jdot_qd": _tensor(jdot_qd)} if projected else {}
-        return network.predict(*inputs, **contact).double().numpy()
-
-    return predict
-
-
-def _tensor(a: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-
-
-def _baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
-    """``baseline_predictor`` as a ``Predict``: a baseline reads none of the contact geometry."""
-    baseline = baseline_predictor(name, datamodule, env=env)
-
-    def predict(
-        q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact: np.ndarray
-    ) -> np.ndarray:
-        return baseline(q, qd, tau, u, phi)
-
-    return predict
 
 
 def _row(run_dir: pathlib.Path, results: dict, rollouts: dict | None, status: str) -> dict:

@@ -29,9 +29,10 @@ from pgnn.modules import baselines
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.losses import PROJECTION_MARGIN
 from pgnn.modules.physical import PhysicalDynamics
+from pgnn.modules.predictors import network_predictor
 from pgnn.reporting import tables
 from pgnn.run_dir import RunDir
-from pgnn.sim import harness
+from pgnn.sim import build_scene, harness
 from pgnn.sim.evaluation import evaluate_model
 
 ENV = "flat_horizontal"
@@ -126,7 +127,7 @@ def test_a_projected_model_is_rolled_out_through_its_projection(sweep):
     assert network.projection == "mass" and not network.hparams.get("second_order")
     datamodule = training.build_datamodule(RunDir(run).load_config())
     datamodule.setup("fit")
-    network_predict, seen = rollouts._network_predictor(network), []
+    network_predict, seen = network_predictor(network, build_scene(datamodule.envs[ENV])), []
     unprojected = PhysicalDynamics(network.net, network.normaliser)
 
     def recording(q, qd, tau, u, phi, **contact):
