@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import pathlib
-import re
 
 from omegaconf import OmegaConf
 
 from pgnn.errors import ConfigError
-from pgnn.reporting.section_key import NO_REGIME, PAPER_PROTOCOL, SectionKey
+from pgnn.reporting.expected import expected_in
+from pgnn.reporting.section_key import EXACT_PRIOR, NO_EXCITATION, NO_REGIME, PAPER_PROTOCOL, SectionKey
 from pgnn.results import check_results
 from pgnn.run_dir import RunDir, find_job_dirs, find_run_dirs
 
 PAPER_PENALTY = "hinge"  # relu(-uᵀJ_c q̈), paper Eq. 10
+# Models with MuJoCo's contact-free rigid-body dynamics as a prior (``model.prior.error`` applies to them);
+# rigid_body had one before results.json recorded ``prior_error`` (then always MuJoCo's own model).
+PRIOR_MODELS = ("rigid_body", "residual", "contact_force")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +27,9 @@ class Run:
     path: pathlib.Path
     results: dict
     rollouts: dict | None = None
+    # a run without a prior shown in the sections of a prior error its own results do not name (see
+    # :func:`prior_free_views`); None: the run as recorded
+    shared_prior_error: float | None = None
 
     @property
     def scenario(self) -> str:
@@ -67,10 +72,32 @@ class Run:
         return self.results.get("regime", NO_REGIME)
 
     @property
+    def excitation(self) -> str:
+        """``excitation=`` of the run's data (``none`` before excitation was recorded)."""
+        return self.results.get("excitation") or NO_EXCITATION
+
+    @property
+    def prior_error(self) -> float | None:
+        """``model.prior.error`` of the run's rigid-body prior, as results.json records it (None: not recorded,
+        or a model without a prior)."""
+        value = self.results.get("prior_error")
+        return None if value is None else float(value)
+
+    @property
+    def has_prior(self) -> bool:
+        """Whether the model has a rigid-body prior (a recorded ``prior_error``, or one of :data:`PRIOR_MODELS`)."""
+        return self.prior_error is not None or self.results["model"] in PRIOR_MODELS
+
+    @property
     def key(self) -> SectionKey:
-        """The run's regime and protocol: the report's sections are per key, so runs that learned from other
-        data or trained by another rule are never averaged together."""
-        return SectionKey(self.regime, self.protocol)
+        """The run's regime, protocol, excitation and prior error: the report's sections are per key, so runs that
+        learned from other data, trained by another rule or rest on another prior are never averaged together.
+
+        A prior error not recorded is MuJoCo's own model (:data:`EXACT_PRIOR`); a run without a prior is in the
+        exact prior's sections, and as :attr:`shared_prior_error` in those of every other error (``prior_free_views``).
+        """
+        prior = self.shared_prior_error if self.shared_prior_error is not None else self.prior_error
+        return SectionKey(self.regime, self.protocol, self.excitation, EXACT_PRIOR if prior is None else prior)
 
     @property
     def model(self) -> str:
@@ -112,12 +139,14 @@ class Unfinished:
     model: str | None
     seed: int | None
     regime: str = NO_REGIME
+    excitation: str = NO_EXCITATION
+    prior_error: float = EXACT_PRIOR
 
     @property
     def key(self) -> SectionKey:
         """The job's section key. Its protocol is not read from its config: it is held to the paper protocol's
         tables (a job of another protocol counts as a missing seed of the paper protocol's)."""
-        return SectionKey(self.regime)
+        return SectionKey(self.regime, excitation=self.excitation, prior_error=self.prior_error)
 
     @classmethod
     def from_job_dir(cls, job: RunDir) -> Unfinished:
@@ -128,6 +157,8 @@ class Unfinished:
             model=OmegaConf.select(cfg, "model.name"),
             seed=OmegaConf.select(cfg, "seed"),
             regime=OmegaConf.select(cfg, "regime.regime", default=NO_REGIME),
+            excitation=OmegaConf.select(cfg, "excitation", default=None) or NO_EXCITATION,
+            prior_error=float(OmegaConf.select(cfg, "model.prior.error", default=None) or EXACT_PRIOR),
         )
 
 
@@ -198,7 +229,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
             runs += views
         finished = {r.path for r in runs}
         unfinished += [Unfinished.from_job_dir(job) for job in find_job_dirs(root) if job.path not in finished]
-        expected += [_expected_in(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
+        expected += [expected_in(m) for m in sorted(root.rglob("multirun.yaml"))] or [None]
     if skipped and not runs:
         raise ConfigError("no usable results.json: " + "; ".join(map(str, skipped)))
     if not runs and not unfinished:
@@ -209,6 +240,7 @@ def collect(directories: list[pathlib.Path]) -> Sweep:
     total = None if any(e is None for e in expected) else sum(expected)
     unique, repeats = _drop_repeats(runs)
     unique += baselines_for_every_protocol(unique)
+    unique += prior_free_views(unique)
     return Sweep(
         runs=unique, unfinished=unfinished, expected_jobs=total, skipped=skipped, repeats=repeats, stale_rollouts=stale
     )
@@ -268,17 +300,40 @@ def baselines_for_every_protocol(runs: list[Run]) -> list[Run]:
     """A baseline run (``model.baseline``: trains nothing) once more for every other protocol trained in its regime.
 
     A protocol decides when training stops, so it does not touch a baseline: the same result belongs beside the
-    networks of every protocol's tables. Returns the extra views (``protocol`` set to the other protocol).
+    networks of every protocol's tables (of the same regime, excitation and prior error). Returns the extra views
+    (``protocol`` set to the other protocol).
     """
-    protocols: dict[str, set[str]] = {}
+    protocols: dict[SectionKey, set[str]] = {}
     for run in runs:
         if not run.results.get("baseline"):
-            protocols.setdefault(run.regime, set()).add(run.protocol)
+            protocols.setdefault(dataclasses.replace(run.key, protocol=PAPER_PROTOCOL), set()).add(run.protocol)
     views = []
     for run in runs:
         if run.results.get("baseline"):
-            for protocol in sorted(protocols.get(run.regime, set()) - {run.protocol}):
+            others = protocols.get(dataclasses.replace(run.key, protocol=PAPER_PROTOCOL), set()) - {run.protocol}
+            for protocol in sorted(others):
                 views.append(dataclasses.replace(run, results={**run.results, "protocol": protocol}))
+    return views
+
+
+def prior_free_views(runs: list[Run]) -> list[Run]:
+    """A run without a rigid-body prior once more for every other prior error run beside it.
+
+    ``model.prior.error`` perturbs the prior of the models that have one (:attr:`Run.has_prior`); FFNN, PGNN and
+    the constant and linear baselines are the same run at every error, and belong beside the prior models of
+    each error's tables (same regime, protocol and excitation). Only the full-data, fold-0 runs are shared (the
+    main tables'). Returns the extra views (:attr:`Run.shared_prior_error` set to the other error).
+    """
+    errors: dict[SectionKey, set[float]] = {}
+    for run in runs:
+        if run.has_prior:
+            errors.setdefault(dataclasses.replace(run.key, prior_error=EXACT_PRIOR), set()).add(run.key.prior_error)
+    views = []
+    for run in runs:
+        if run.has_prior or run.train_trajectories is not None or run.fold != 0:
+            continue
+        for error in sorted(errors.get(run.key, set()) - {EXACT_PRIOR}):
+            views.append(dataclasses.replace(run, shared_prior_error=error))
     return views
 
 
@@ -295,9 +350,11 @@ _SETTING_KEYS = (
     "dataset_hashes",
     "holdout",
     "train_trajectories",
+    "excitation",
+    "prior_error",
 )
 # What a results.json written before a setting was recorded had: the same run as one that records the default.
-_SETTING_DEFAULTS = {"holdout": "random", "protocol": PAPER_PROTOCOL, "regime": NO_REGIME}
+_SETTING_DEFAULTS = {"holdout": "random", "protocol": PAPER_PROTOCOL, "regime": NO_REGIME, "excitation": NO_EXCITATION}
 
 
 def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
@@ -319,44 +376,3 @@ def _drop_repeats(runs: list[Run]) -> tuple[list[Run], list[Repeat]]:
         agreement = "same test MSE" if a == b else f"test MSE {b:.6g} here, {a:.6g} there"
         repeats.append(Repeat(run.path, kept.path, agreement))
     return list(first.values()), repeats
-
-
-def _expected_in(multirun_yaml: pathlib.Path) -> int | None:
-    """Jobs expected in a sweep directory: its multirun.yaml's count, or every job started there if more.
-
-    A fixed sweep directory (``outputs/study/...``) is launched into by several commands, and each launch
-    rewrites multirun.yaml with its own sweep: the jobs the earlier launches started are expected too.
-    """
-    planned = _expected_jobs(multirun_yaml)
-    started = len(find_job_dirs(multirun_yaml.parent))
-    return None if planned is None else max(planned, started)
-
-
-def _expected_jobs(multirun_yaml: pathlib.Path) -> int | None:
-    """Number of jobs of a Hydra sweep, from its sweeper params and comma-separated overrides."""
-    cfg = OmegaConf.load(multirun_yaml)
-    choices: dict[str, int] = {}
-    for key, value in (OmegaConf.select(cfg, "hydra.sweeper.params") or {}).items():
-        choices[key] = len(_split_choices(str(value)))
-    for override in OmegaConf.select(cfg, "hydra.overrides.task") or []:
-        key, _, value = str(override).partition("=")
-        choices[key.lstrip("+~")] = len(_split_choices(value))
-    return math.prod(choices.values()) if choices else None
-
-
-def _split_choices(value: str) -> list[str]:
-    """``a,b,[1,2]`` -> ``['a', 'b', '[1,2]']`` (commas inside brackets or quotes do not split)."""
-    if re.match(r"^\w+\(", value):  # range(...), choice(...), ...: one job per element is not knowable here
-        return [value]
-    parts, depth, current = [], 0, ""
-    for ch in value:
-        if ch in "[({":
-            depth += 1
-        elif ch in "])}":
-            depth -= 1
-        if ch == "," and depth == 0:
-            parts.append(current)
-            current = ""
-        else:
-            current += ch
-    return [*parts, current]

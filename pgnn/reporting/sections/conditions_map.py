@@ -47,7 +47,12 @@ class MapEntry:
 
 
 def conditions_map(runs: list[Run], cells: list[Cell]) -> list[MapEntry]:
-    """Every (section key, scenario of :data:`CONDITION_SCENARIOS`) with FFNN and PGNN (λ = 50) runs, in map order."""
+    """Every (section key, scenario of :data:`CONDITION_SCENARIOS`) with FFNN and PGNN (λ = 50) runs, in map order.
+
+    FFNN and PGNN have no prior: their runs shown again in a prior error's sections (``Run.shared_prior_error``)
+    are left out, so that each comparison is counted once.
+    """
+    runs = [r for r in runs if r.shared_prior_error is None]
     entries = []
     for key in sorted({r.key for r in runs}):
         mine = [r for r in runs if r.key == key]

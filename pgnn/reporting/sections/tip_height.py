@@ -58,6 +58,9 @@ def tip_height_examples(runs: list[Run]) -> dict[SectionKey, dict]:
             for run in runs:
                 if run.key != key or run.scenario != scenario or run.rollouts is None:
                     continue
+                if run.shared_prior_error is not None:  # FFNN and PGNN as shown in a prior error's sections
+                    continue
+                    continue
                 if run.model not in TIP_HEIGHT_MODELS or run.schedule not in ("-", PAPER_SCHEDULE):
                     continue
                 for env in (run.rollouts.get("per_env") or {}).values():
