@@ -20,6 +20,13 @@ CSV_COLUMNS = (
     "trained_as",  # the scenario that trained it, for a run scored as one of its scenario's cells
     "train_trajectories",
     "split_seed",
+    "excitation",  # the data's excitation (none: also a run that predates it)
+    "prior_error",  # model.prior.error of the run's rigid-body prior, as recorded (empty: no prior, or not recorded)
+    "nmse_pooled",
+    "tip_acc_rms",
+    "tip_acc_normal_rms",
+    "tau_jacobian_error",
+    "off_path_nmse",
     "nmse",
     "mse_phys",
     "mse",
@@ -45,13 +52,15 @@ def results_csv(sweep: Sweep, sources: list[pathlib.Path] | None = None) -> str:
     """One row per finished run; ``path`` relative to the sources' common parent when ``sources`` are given.
 
     Rows in the report's order (section key, scenario, model, schedule, seed); ``regime`` holds the contact
-    regime alone, ``protocol`` the protocol.
+    regime alone, ``protocol`` the protocol. A run without a prior shown again in a prior error's sections
+    (``Run.shared_prior_error``) is one row, its own. A test metric a run did not record is empty.
     """
     label = path_labeller(sources) if sources else str
     out = io.StringIO()
     writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS)
     writer.writeheader()
-    for run in sorted(sweep.runs, key=lambda r: (r.key, r.scenario, r.model, r.schedule, str(r.seed))):
+    own = [r for r in sweep.runs if r.shared_prior_error is None]
+    for run in sorted(own, key=lambda r: (r.key, r.scenario, r.model, r.schedule, str(r.seed))):
         test = run.results["test"]
         writer.writerow(
             {
@@ -64,6 +73,8 @@ def results_csv(sweep: Sweep, sources: list[pathlib.Path] | None = None) -> str:
                 "trained_as": run.results.get("trained_as") or run.base_scenario,
                 "train_trajectories": run.train_trajectories,
                 "split_seed": run.results.get("split_seed"),
+                "excitation": run.excitation,
+                "prior_error": run.prior_error,
                 **{k: test.get(k) for k in CSV_COLUMNS if k in test},
                 **{
                     k: run.results.get(k)

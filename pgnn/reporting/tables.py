@@ -40,6 +40,11 @@ SCENARIO_LABELS = {
 # added here is aggregated for every cell; runs whose results.json lack it count as missing values
 # (the cell shows "—", or its smaller n). The tables below pick their columns from these keys.
 METRICS = {
+    "nmse_pooled": "nMSE pooled",
+    "tip_acc_rms": "tip acc. RMS (m/s²)",
+    "tau_jacobian_error": "∂q̈/∂τ error",
+    "off_path_nmse": "off-path nMSE",
+    "tip_acc_normal_rms": "tip normal acc. RMS, contact (m/s²)",
     "nmse": "nMSE",
     "mse_phys": "MSE phys (rad²/s⁴)",
     "mse": "MSE (paper's standardisation)",
@@ -52,6 +57,12 @@ METRICS = {
 # Tables 1 and 2: nMSE and the physical MSE lead; the paper's standardised MSE ("mse") sits beside the
 # paper's value (the paper's numbers are standardised MSEs), then the seeds and these columns.
 LEADING_COLUMNS = ("nmse", "mse_phys")
+# The one-step metrics that lead every table where nMSE is shown (nMSE pooled over the joints, the tip's
+# acceleration error), and those of a model's use in control, after the seeds where models are compared. A
+# table shows each only when one of its cells has it (:func:`recorded`): results written before they were
+# recorded have none, and their tables read as before.
+HEADLINE_COLUMNS = ("nmse_pooled", "tip_acc_rms")
+MODEL_COLUMNS = ("tau_jacobian_error", "off_path_nmse", "tip_acc_normal_rms")
 PAPER_TABLE_COLUMNS = ("mse_contact", "mse_free", "violation_rate", "violation_rate_true")  # after seeds
 ABLATION_COLUMNS = ("violation_rate", "mse_contact", "mse_free")
 OTHER_RUNS_COLUMNS = ("violation_rate",)
@@ -143,6 +154,11 @@ class Cell:
     base_scenario: str = ""  # the scenario without its qualifiers (Run.base_scenario); "" = scenario
     train_trajectories: int | None = None  # data.train_trajectories of its runs; None: all
     split_seed: int | None = 0  # data.split_seed (the fold) of its runs
+
+
+def recorded(cells: list[Cell | None], metrics: tuple[str, ...]) -> tuple[str, ...]:
+    """The ``metrics`` (keys of :data:`METRICS`) that some cell of ``cells`` has a value of, in their order."""
+    return tuple(m for m in metrics if any(c is not None and c.metrics[m].n > 0 for c in cells))
 
 
 def rollout_value(run: Run, key: str) -> float | None:

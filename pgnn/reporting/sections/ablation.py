@@ -8,16 +8,19 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from pgnn.reporting.figures import ci_error, save_figure
-from pgnn.reporting.sections.base import CELL_NOTE, NO_BASELINE, Scope, Section, cell_text
+from pgnn.reporting.sections.base import CELL_NOTE, HEADLINE_NOTE, NO_BASELINE, Scope, Section, cell_text
 from pgnn.reporting.tables import (
     ABLATION_COLUMNS,
     BASELINE_MODELS,
+    HEADLINE_COLUMNS,
     METRICS,
+    MODEL_COLUMNS,
     SCENARIO_LABELS,
     Cell,
     ablated_scenarios,
     main_cell,
     model_label,
+    recorded,
     table_models,
 )
 
@@ -61,11 +64,17 @@ def ablation_markdown(rows: list[Row], suffix: str = "") -> list[str]:
     """The section's lines (none without rows)."""
     if not rows:
         return []
-    columns = [METRICS["nmse"], METRICS["mse"], "seeds", *(METRICS[k] for k in ABLATION_COLUMNS)]
+    cells = [cell for _, _, cell in rows]
+    leading = (*recorded(cells, HEADLINE_COLUMNS), "nmse", "mse")  # before the seeds
+    trailing = (*recorded(cells, MODEL_COLUMNS), *ABLATION_COLUMNS)
+    columns = [*(METRICS[k] for k in leading), "seeds", *(METRICS[k] for k in trailing)]
+    note = (
+        CELL_NOTE if len(leading) == 2 and len(trailing) == len(ABLATION_COLUMNS) else HEADLINE_NOTE + " " + CELL_NOTE
+    )
     lines = [
         f"## λ-schedule ablation{suffix}",
         "",
-        CELL_NOTE,
+        note,
         "",
         "| Environment | schedule | λ | " + " | ".join(columns) + " |",
         "|---|---|---|" + "---|" * len(columns),
@@ -78,10 +87,8 @@ def ablation_markdown(rows: list[Row], suffix: str = "") -> list[str]:
         else:
             schedule = f"`{cell.schedule}`"
         lam = "—" if magnitude is None else f"{magnitude:g}"
-        lines.append(
-            f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | {cell_text(m['nmse'], n)} | "
-            f"{cell_text(m['mse'], n)} | {n} | " + " | ".join(cell_text(m[k], n) for k in ABLATION_COLUMNS) + " |"
-        )
+        values = [*(cell_text(m[k], n) for k in leading), str(n), *(cell_text(m[k], n) for k in trailing)]
+        lines.append(f"| {SCENARIO_LABELS.get(scenario, scenario)} | {schedule} | {lam} | " + " | ".join(values) + " |")
     if not any(cell.model in BASELINE_MODELS for _, _, cell in rows):
         lines += ["", NO_BASELINE]
     return [*lines, ""]

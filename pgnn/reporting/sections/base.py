@@ -20,6 +20,18 @@ CELL_NOTE = (
     "(— where it is missing for all: results written before that metric was recorded). "
     "With few seeds the bootstrap interval is narrow (with 3 it is the seeds' range)."
 )
+# Said above a table that shows any of tables.HEADLINE_COLUMNS / MODEL_COLUMNS (results that record them).
+HEADLINE_NOTE = (
+    "nMSE pooled, the headline one-step metric: the MSE of q̈ summed over the joints divided by the test set's "
+    "q̈ variance summed over the joints (Σ_j MSE_j / Σ_j Var_j; always predicting the test mean scores 1). Tip acc. "
+    "RMS: the RMS of the tip's acceleration error implied by the q̈ error, in m/s² (normal: its component along "
+    "the contact normal, over the in-contact samples). ∂q̈/∂τ error: the median over test states of "
+    "‖∂q̈̂/∂τ − ∂q̈/∂τ‖_F / ‖∂q̈/∂τ‖_F against MuJoCo's own (contact included): 0 is MuJoCo's, 1 a model that "
+    "ignores τ. Off-path nMSE: the error on test states moved off the recorded path, labelled by MuJoCo "
+    '(docs/training.md "Control metrics" gives the sizes). The per-joint nMSE is kept, but does not rank models: '
+    "on the flat plane one joint's q̈ barely varies (variance ~1e-12 (rad/s²)² for joint 7), so the per-joint "
+    "mean is ruled by the error on that joint alone."
+)
 NO_BASELINE = (
     "No baseline was run for this table (none of "
     + ", ".join(f"`model={m}`" for m in BASELINE_MODELS)

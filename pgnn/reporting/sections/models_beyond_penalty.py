@@ -8,6 +8,8 @@ from pgnn.reporting.sections.base import Section
 from pgnn.reporting.sections.conditions_map import CONDITION_SCENARIOS
 from pgnn.reporting.tables import (
     BASELINE_MODELS,
+    HEADLINE_COLUMNS,
+    METRICS,
     PAPER_SCHEDULE,
     RATIO_METRIC,
     SCENARIO_LABELS,
@@ -15,7 +17,12 @@ from pgnn.reporting.tables import (
     main_cell,
     model_label,
     paired_by_seed,
+    recorded,
 )
+
+# Beside each model's one-step metrics (nMSE and, where recorded, tables.HEADLINE_COLUMNS and ∂q̈/∂τ error),
+# the constant predictor's: the trivial reference every learned model must beat.
+BESIDE_CONSTANT = (*HEADLINE_COLUMNS, "tau_jacobian_error", "nmse")
 
 
 class ModelsBeyondPenalty(Section):
@@ -44,16 +51,21 @@ def model_comparisons_markdown(runs: list[Run], cells: list[Cell], suffix: str) 
         return []
     order = list(CONDITION_SCENARIOS)
     others.sort(key=lambda c: (order.index(c.scenario) if c.scenario in order else len(order), c.scenario, c.model))
+    metrics = (*recorded(others, BESIDE_CONSTANT[:-1]), "nmse")
+    pairs = " | ".join(f"{METRICS[k]} | constant (baseline) {METRICS[k]}" for k in metrics)
     lines = [
         f"## Models beyond the penalty{suffix}",
         "",
-        "Each model against FFNN and against the paper's PGNN (λ = 50) on the same scenario: mean test nMSE "
-        "[95 % CI], and the paired ratios of nMSE over the seeds both finished (geometric mean [95 % CI]; "
-        "> 1: the model is better), with the report's verdict (CI excludes 1 and Wilcoxon p < 0.05).",
+        "Each model against FFNN and against the paper's PGNN (λ = 50) on the same scenario: mean test "
+        + ", ".join(METRICS[k] for k in metrics)
+        + " [95 % CI]"
+        + (", each beside the constant predictor's" if len(metrics) > 1 else "")
+        + ", and the paired ratios of nMSE over the seeds both finished (geometric mean [95 % CI]; > 1: the "
+        "model is better), with the report's verdict (CI excludes 1 and Wilcoxon p < 0.05).",
         "",
-        "| Environment | model | schedule | seeds | nMSE | constant (baseline) nMSE | violation rate "
+        f"| Environment | model | schedule | seeds | {pairs} | violation rate "
         "| FFNN / model | verdict | PGNN / model | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|" + "---|---|" * len(metrics) + "---|---|---|---|---|",
     ]
     for cell in others:
         against = []
@@ -63,18 +75,14 @@ def model_comparisons_markdown(runs: list[Run], cells: list[Cell], suffix: str) 
                 stats.format_estimate(ratio.ratio, ratio.ci, 3),
                 stats.verdict(ratio, numerator=model_label(reference), denominator=model_label(cell.model)),
             ]
+        constant = main_cell(in_key, cell.scenario, "constant")
+        beside = [(cell.metrics[k].format(), constant.metrics[k].format() if constant else "—") for k in metrics]
         lines.append(
             f"| {SCENARIO_LABELS.get(cell.scenario, cell.scenario)} | {model_label(cell.model)} | `{cell.schedule}` | "
-            f"{len(cell.seeds)} | {cell.metrics['nmse'].format()} | {_constant_nmse(in_key, cell.scenario)} | "
+            f"{len(cell.seeds)} | " + " | ".join(v for pair in beside for v in pair) + " | "
             f"{cell.metrics['violation_rate'].format(3)} | " + " | ".join(against) + " |"
         )
     return [*lines, ""]
-
-
-def _constant_nmse(cells: list[Cell], scenario: str) -> str:
-    """The constant predictor's nMSE in ``scenario`` (the reference every learned model must beat), or —."""
-    constant = main_cell(cells, scenario, "constant")
-    return constant.metrics["nmse"].format() if constant is not None else "—"
 
 
 def _paired(runs: list[Run], cell: Cell, reference: str) -> stats.PairedRatio:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Collection
 
-from pgnn.reporting.sections.base import CELL_NOTE, cell_text
-from pgnn.reporting.tables import METRICS, OTHER_RUNS_COLUMNS, Cell, model_sort_key
+from pgnn.reporting.sections.base import CELL_NOTE, HEADLINE_NOTE, cell_text
+from pgnn.reporting.tables import HEADLINE_COLUMNS, METRICS, OTHER_RUNS_COLUMNS, Cell, model_sort_key, recorded
 
 
 def other_runs_markdown(cells: list[Cell], shown: Collection[Cell]) -> list[str]:
@@ -16,21 +16,26 @@ def other_runs_markdown(cells: list[Cell], shown: Collection[Cell]) -> list[str]
     )
     if not other:
         return []
+    headline = recorded(other, HEADLINE_COLUMNS)
+    leading = (*headline, "nmse", "mse")  # before the seeds
     lines = [
         "## Other runs",
         "",
-        CELL_NOTE,
+        HEADLINE_NOTE + " " + CELL_NOTE if headline else CELL_NOTE,
         "",
-        f"| scenario | model | schedule | {METRICS['nmse']} | {METRICS['mse']} | seeds | "
+        "| scenario | model | schedule | "
+        + " | ".join(METRICS[k] for k in leading)
+        + " | seeds | "
         + " | ".join(METRICS[k] for k in OTHER_RUNS_COLUMNS)
         + " | regime |",
-        "|---|---|---|---|---|---|" + "---|" * len(OTHER_RUNS_COLUMNS) + "---|",
+        "|---|---|---|" + "---|" * len(leading) + "---|" + "---|" * len(OTHER_RUNS_COLUMNS) + "---|",
     ]
     for c in other:
         n = c.metrics["mse"].n
         lines.append(
-            f"| {c.scenario} | {c.model} | `{c.schedule}` | {cell_text(c.metrics['nmse'], n)} | "
-            f"{cell_text(c.metrics['mse'], n)} | {n} | "
+            f"| {c.scenario} | {c.model} | `{c.schedule}` | "
+            + " | ".join(cell_text(c.metrics[k], n) for k in leading)
+            + f" | {n} | "
             + " | ".join(cell_text(c.metrics[k], n) for k in OTHER_RUNS_COLUMNS)
             + f" | `{c.key.label}` |"
         )

@@ -15,11 +15,13 @@ from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Run, Sweep
 from pgnn.reporting.figures import ci_error, save_figure
 from pgnn.reporting.section_key import SectionKey
-from pgnn.reporting.sections.base import CELL_NOTE, NO_BASELINE, Scope, Section, cell_text
+from pgnn.reporting.sections.base import CELL_NOTE, HEADLINE_NOTE, NO_BASELINE, Scope, Section, cell_text
 from pgnn.reporting.tables import (
     BASELINE_MODELS,
+    HEADLINE_COLUMNS,
     LEADING_COLUMNS,
     METRICS,
+    MODEL_COLUMNS,
     PAPER_MODELS,
     PAPER_TABLE1,
     PAPER_TABLE2,
@@ -32,6 +34,7 @@ from pgnn.reporting.tables import (
     ffnn_over_pgnn,
     main_cell,
     model_label,
+    recorded,
     table_models,
 )
 
@@ -148,12 +151,16 @@ def _cells_table(title: str, rows: list[Row], paper: dict, sweep: Sweep, key: Se
     # every seed FFNN or PGNN ran in this table: a learned model's row with fewer seeds is incomplete. A
     # baseline is held only to the jobs it was given (a deterministic one may well be run once).
     table_seeds = {s for _, model, cell in rows if cell is not None and model in PAPER_MODELS for s in cell.seeds}
-    columns = [*(METRICS[k] for k in LEADING_COLUMNS), METRICS["mse"], "paper", "seeds"]
-    columns += [METRICS[k] for k in PAPER_TABLE_COLUMNS]
+    cells = [cell for _, _, cell in rows]
+    headline, control = recorded(cells, HEADLINE_COLUMNS), recorded(cells, MODEL_COLUMNS)
+    leading = (*headline, *LEADING_COLUMNS, "mse")  # before the paper's value
+    trailing = (*control, *PAPER_TABLE_COLUMNS)  # after the seeds
+    columns = [*(METRICS[k] for k in leading), "paper", "seeds", *(METRICS[k] for k in trailing)]
+    note = (HEADLINE_NOTE + " " if headline or control else "") + METRICS_NOTE + " " + CELL_NOTE
     lines = [
         f"## {title}",
         "",
-        METRICS_NOTE + " " + CELL_NOTE,
+        note,
         "",
         "| Environment | Model | " + " | ".join(columns) + " |",
         "|---|---|" + "---|" * len(columns),
@@ -163,14 +170,14 @@ def _cells_table(title: str, rows: list[Row], paper: dict, sweep: Sweep, key: Se
         paper_text = f"{reference:.3f}" if reference is not None else "—"
         if cell is None:
             missing = "no runs (**incomplete**)" if model in PAPER_MODELS else "no runs"
-            values = [missing, *[""] * len(LEADING_COLUMNS), paper_text, "0", *[""] * len(PAPER_TABLE_COLUMNS)]
+            values = [missing, *[""] * (len(leading) - 1), paper_text, "0", *[""] * len(trailing)]
         else:
             n = cell.metrics["mse"].n
             asked = seeds_asked.get((scenario, model), set())
             wanted = len(asked if model in BASELINE_MODELS else asked | table_seeds)
             seeds = f"{n}" if n >= wanted else f"{n} of {wanted} (**incomplete**)"
-            values = [cell_text(cell.metrics[k], n) for k in (*LEADING_COLUMNS, "mse")] + [paper_text, seeds]
-            values += [cell_text(cell.metrics[k], n) for k in PAPER_TABLE_COLUMNS]
+            values = [cell_text(cell.metrics[k], n) for k in leading] + [paper_text, seeds]
+            values += [cell_text(cell.metrics[k], n) for k in trailing]
         lines.append("| " + " | ".join([SCENARIO_LABELS.get(scenario, scenario), model_label(model), *values]) + " |")
     if not any(cell is not None and model in BASELINE_MODELS for _, model, cell in rows):
         lines += ["", NO_BASELINE]
