@@ -31,7 +31,9 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
 
     Args:
         out: ``pred``/``y`` (N, n) standardised, ``qdd_pred``/``qdd_true`` (N, n) rad/s², ``phi``, ``u``,
-            ``jc``, ``jdot_qd``, ``traj`` of each sample.
+            ``jc``, ``jdot_qd``, ``traj`` of each sample; optionally ``j_tip`` (N, 3, n), the tip's
+            translational Jacobian of every sample (``jc`` in contact; needed for ``tip_acc_rms`` where
+            any sample is free, since ``jc`` is zero there).
         second_order: Whether violations include ``uᵀ J̇_c q̇`` (as the model's constraint does).
 
     Returns:
@@ -39,8 +41,9 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
         trajectories of each trajectory's mean), its pooled, contact and free parts and per joint;
         ``mse_phys`` (rad²/s⁴, mean over joints, pooled) and per joint; ``nmse`` (each joint's
         physical MSE divided by the variance of these test targets, averaged over joints: a
-        constant predictor at the test mean scores 1); violation rates of the prediction and of
-        the true q̈; counts.
+        constant predictor at the test mean scores 1; one joint of near-zero variance dominates it),
+        ``nmse_pooled`` (``pooled_nmse``), ``tip_acc_rms`` and ``tip_acc_normal_rms`` (``tip_acceleration_errors``);
+        violation rates of the prediction and of the true q̈; counts.
     """
     err = ((out["pred"] - out["y"]) ** 2).double()  # (N, n) standardised units
     per_sample = err.mean(1)
@@ -62,8 +65,12 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
     rate, mean = violations(out["qdd_pred"])
     rate_true, mean_true = violations(out["qdd_true"])
     nmse_per_joint = torch.where(variance > 0, err_phys / variance, torch.full_like(err_phys, math.nan))
+    tip_rms, normal_rms = tip_acceleration_errors(out)
     return {
         "nmse": float(nmse_per_joint.mean()),
+        "nmse_pooled": pooled_nmse(out["qdd_pred"], out["qdd_true"]),
+        "tip_acc_rms": tip_rms,
+        "tip_acc_normal_rms": normal_rms,
         "nmse_per_joint": [float(v) for v in nmse_per_joint],
         "mse_phys": float(err_phys.mean()),
         "mse_phys_per_joint": [float(v) for v in err_phys],
@@ -80,6 +87,45 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
         "n_trajectories": int(trajs.numel()),
         "n_contact": int(contact.sum()),
     }
+
+
+def pooled_nmse(qdd_pred: Tensor, qdd_true: Tensor) -> float:
+    """Σ_j MSE_j / Σ_j Var_j of (N, n) physical predictions against targets (the variance of these targets).
+
+    Pooled over joints, so a joint of near-zero variance (joint 7 on the flat plane) weighs by its
+    variance, not by 1/n as in the per-joint mean ``nmse``; a constant predictor at the mean scores 1.
+    """
+    err = ((qdd_pred.double() - qdd_true.double()) ** 2).mean(0).sum()
+    variance = qdd_true.double().var(0, unbiased=False).sum()
+    return float(err / variance) if float(variance) > 0 else math.nan
+
+
+def tip_acceleration_errors(out: dict[str, Tensor]) -> tuple[float, float]:
+    """RMS of the tip's Cartesian acceleration error |J (q̈̂ − q̈)| and, in contact, of its normal part uᵀJ_c(q̈̂ − q̈).
+
+    J̇ q̇ is the same for both accelerations at a state, so it cancels. m/s².
+
+    Args:
+        out: ``qdd_pred``, ``qdd_true`` (N, n) rad/s²; ``phi`` (N,); ``u`` (N, 3); ``jc`` (N, 3, n) the
+            contact Jacobian (zero where phi = 0); optionally ``j_tip`` (N, 3, n) for every sample.
+
+    Returns:
+        (``tip_acc_rms`` over all samples, NaN where a sample is free and ``j_tip`` is not given;
+        ``tip_acc_normal_rms`` over the samples in contact, NaN without any).
+    """
+    diff = out["qdd_pred"].double() - out["qdd_true"].double()
+    contact = out["phi"] > 0.5
+    jacobian = out.get("j_tip")
+    if jacobian is None and not bool(contact.all()):
+        tip_rms = math.nan
+    else:
+        a = torch.einsum("nij,nj->ni", (out["jc"] if jacobian is None else jacobian).double(), diff)
+        tip_rms = float(a.pow(2).sum(1).mean().sqrt()) if a.shape[0] else math.nan
+    if not bool(contact.any()):
+        return tip_rms, math.nan
+    a_c = torch.einsum("nij,nj->ni", out["jc"][contact].double(), diff[contact])
+    normal = (out["u"][contact].double() * a_c).sum(1)
+    return tip_rms, float(normal.pow(2).mean().sqrt())
 
 
 def validation_metrics(sums: dict[str, Tensor]) -> list[dict[str, float]]:

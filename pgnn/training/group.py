@@ -18,11 +18,14 @@ from omegaconf import DictConfig, OmegaConf
 from pgnn.callbacks.members import Members
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.errors import ConfigError, NonFiniteLossError
-from pgnn.modules.baselines import fit_and_test_baseline
+from pgnn.modules.baselines import baseline_test_outputs
 from pgnn.modules.checkpoint import merge_member_checkpoints, read_checkpoint, write_checkpoint
+from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.member_group import MemberGroup
+from pgnn.modules.predictors import baseline_predict, network_predictor
 from pgnn.training.build import build_callbacks, build_datamodule, build_loggers, build_module, build_trainer
 from pgnn.training.checks import build_schedule, check_config, check_net_fits_data
+from pgnn.training.control import ControlTruth
 from pgnn.training.identity import member_group_key, run_config_hash
 from pgnn.training.job import Member, claim
 from pgnn.training.logs import log_data, log_run
@@ -131,8 +134,9 @@ def _train_pending(
             outcomes[m.index] = err
         return {}
     if OmegaConf.select(first, "model.baseline") is not None:
+        authority = ControlTruth(datamodule)  # MuJoCo's side of the test metrics, shared by the members
         for m in pending:
-            outcomes[m.index] = _test_baseline(m, datamodule, t_start)
+            outcomes[m.index] = _test_baseline(m, datamodule, authority, t_start)
         return {}
     # members continue in lockstep: those resuming from one epoch together, the new ones together
     by_epoch: dict[int | None, list[Member]] = {}
@@ -146,9 +150,15 @@ def _train_pending(
     return objects
 
 
-def _test_baseline(m: Member, datamodule: ContactDataModule, t_start: float) -> dict:
+def _test_baseline(m: Member, datamodule: ContactDataModule, authority: ControlTruth, t_start: float) -> dict:
     """Fit and test a baseline model (``model.baseline``: constant, linear, rigid_body): nothing is trained."""
-    test = with_env_names(fit_and_test_baseline(m.cfg.model.baseline, datamodule), datamodule.env_names)
+    name = m.cfg.model.baseline
+    scores = authority.score(
+        baseline_test_outputs(name, datamodule),
+        lambda env, scene: baseline_predict(name, datamodule, env=env),
+        second_order=False,  # as fit_and_test_baseline scores a baseline
+    )
+    test = with_env_names(scores, datamodule.env_names)
     trained = trained_summary(
         record=None, step=NO_TRAINING_STEP, throughput=None, member_dirs=[str(m.out_dir)], resumed_from=None
     )
@@ -176,12 +186,19 @@ def _fit_and_test(
         "compile_s": module.step.compile_seconds,
     }
     member_dirs = [str(other.out_dir) for other in members]
+    authority = ControlTruth(datamodule) if any(r.failure is None for r in records) else None
     outcomes: list[Outcome] = []
     for k, (m, record) in enumerate(zip(members, records, strict=True)):
         if record.failure is not None:
             outcomes.append(NonFiniteLossError(record.failure))
             continue
-        test = with_env_names(module.test_metrics[k], datamodule.env_names)
+        network = DynamicsModule.from_group(module, k)
+        scores = authority.score(
+            module.test_outputs[k],
+            lambda env, scene, network=network: network_predictor(network, scene),
+            second_order=module.specs[k].second_order,
+        )
+        test = with_env_names(scores, datamodule.env_names)
         log_test_scores(loggers[k], m.cfg, test, record.checkpoint_score, step=trainer.current_epoch)
         trained = trained_summary(
             record=record, step=step, throughput=throughput, member_dirs=member_dirs, resumed_from=m.resume

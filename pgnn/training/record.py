@@ -22,6 +22,8 @@ from pgnn.training.job import Member
 
 log = logging.getLogger(__name__)
 
+# the one-step and control metrics beside mse and nmse in TensorBoard's HPARAMS tab (docs/training.md "Control metrics")
+CONTROL_HPARAM_METRICS = ("nmse_pooled", "tip_acc_rms", "tau_jacobian_error", "off_path_nmse")
 NO_TRAINING_STEP = {"kind": "none", "fallback_reason": None, "compile_s": None}  # a baseline's
 
 
@@ -92,6 +94,7 @@ def log_test_scores(loggers: list[Any], cfg: DictConfig, test: dict, best_val_ms
         "hparams/test_mse": test["mse"],
         "hparams/test_nmse": test["nmse"],
         "hparams/test_violation_rate": test["violation_rate"],
+        **{f"hparams/test_{key}": test.get(key) for key in CONTROL_HPARAM_METRICS},
     }
     hparam_metrics = {key: v for key, v in hparam_metrics.items() if v is not None and math.isfinite(v)}
     for logger in loggers:
@@ -109,6 +112,8 @@ def write_results(m: Member, datamodule: ContactDataModule, test: dict, trained:
         "config_hash": m.config_hash,
         "scenario": m.cfg.scenario.name,
         "regime": m.cfg.regime.regime,  # conf/regime/<name>.yaml, merged onto every env of the scenario
+        "excitation": OmegaConf.select(m.cfg, "excitation.name", default="none"),  # torque dither in the data
+        "prior_error": OmegaConf.select(m.cfg, "model.prior.error", default=None),  # a structured model's prior
         "train_envs": list(m.cfg.scenario.train),
         "test_envs": list(m.cfg.scenario.test),
         "model": m.cfg.model.name,
@@ -154,12 +159,17 @@ def _n_trajectories(datamodule: ContactDataModule) -> dict[str, int]:
 
 def _log_result(results: dict, test: dict, m: Member) -> None:
     log.info(
-        "%s/%s seed %s: test mse %.4g, nmse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
+        "%s/%s seed %s: test mse %.4g, nmse %.4g (pooled %.4g), tip acc %.4g m/s^2, tau Jacobian error %.4g, "
+        "off-path nmse %.4g, violation rate %s, %d epochs (best %s), %s -> %s",
         results["scenario"],
         results["model"],
         results["seed"],
         test["mse"],
         test["nmse"],
+        test.get("nmse_pooled", math.nan),
+        test.get("tip_acc_rms", math.nan),
+        test.get("tau_jacobian_error", math.nan),
+        test.get("off_path_nmse", math.nan),
         test["violation_rate"],
         results["epochs_run"],
         results["best_epoch"],

@@ -1,0 +1,80 @@
+"""The test metrics that need MuJoCo at the test states: the tip's Jacobian where a sample is free, and the
+control metrics (``tau_jacobian_error``, ``off_path_nmse``; ``pgnn.sim.authority``), for networks and baselines alike.
+
+MuJoCo's side is computed once per group (``ControlTruth``) and every member is scored against it
+through its ``Predict`` (``pgnn.modules.predictors``): nothing here knows what kind of model it scores.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pgnn.data.datamodule import ContactDataModule
+from pgnn.modules.baselines import physical_inputs
+from pgnn.modules.scoring import pooled_nmse, score_test_outputs
+from pgnn.sim import Predict, Scene, build_scene
+from pgnn.sim.authority import CONTACT_KEYS, STATES_PER_ENV, Authority, tip_jacobians
+
+PredictIn = Callable[[str, Scene], Predict]  # (env name, its scene) -> the model in that env
+
+
+class ControlTruth:
+    """MuJoCo's side of a data module's test metrics: the tip Jacobian of every test row, one ``Authority`` per env.
+
+    Args:
+        datamodule: A set-up ``ContactDataModule``.
+        count: States per test environment for the control metrics (``pgnn.sim.authority.STATES_PER_ENV``).
+    """
+
+    def __init__(self, datamodule: ContactDataModule, *, count: int = STATES_PER_ENV) -> None:
+        rows = datamodule.parts["test"]
+        inputs = physical_inputs(datamodule, part="test")
+        env = rows["env"].cpu().numpy()
+        phi = rows["phi"].cpu().numpy()
+        j_tip = rows["jc"].cpu().double().numpy().copy()  # the recorded contact Jacobian in contact
+        self.env_names = datamodule.env_names
+        self.authorities: dict[int, Authority] = {}
+        for e in np.unique(env).tolist():
+            name = self.env_names[e]
+            at = env == e
+            scene = build_scene(datamodule.envs[name])
+            free = at & (phi < 0.5)
+            j_tip[free] = tip_jacobians(scene, inputs["q"][free])  # jc is zero where phi = 0
+            contact = {k: rows[k][at].cpu().double().numpy() for k in CONTACT_KEYS}
+            state = {f: inputs[f][at] for f in ("q", "qd", "tau")}
+            self.authorities[e] = Authority(scene, datamodule.envs[name], name, **state, contact=contact, count=count)
+        self.j_tip = torch.from_numpy(j_tip)
+
+    def score(self, out: dict[str, Tensor], predict_in: PredictIn, *, second_order: bool) -> dict:
+        """The test metrics of one model: ``score_test_outputs`` with the tip Jacobian, plus the control metrics.
+
+        Args:
+            out: The model's test outputs (``MemberGroup.test_outputs[k]``, ``baseline_test_outputs``).
+            predict_in: The model as a ``Predict`` in a test environment.
+            second_order: As ``score_test_outputs``.
+
+        Returns:
+            ``score_test_outputs``'s metrics (``per_env`` keyed by env index) with ``tau_jacobian_error``
+            (median over the subsampled states) and ``off_path_nmse`` (pooled nMSE over the moved
+            states) of the whole test set and of each environment.
+        """
+        test = score_test_outputs({**out, "j_tip": self.j_tip.to(out["jc"].device)}, second_order=second_order)
+        errors, preds, labels = [], [], []
+        for e, authority in self.authorities.items():
+            predict = predict_in(self.env_names[e], authority.scene)
+            errors.append(authority.jacobian_errors(predict))
+            preds.append(authority.off_path_prediction(predict))
+            labels.append(authority.moved_qacc)
+            test["per_env"][e].update(_control_scores(errors[-1], preds[-1], labels[-1]))
+        test.update(_control_scores(np.concatenate(errors), np.concatenate(preds), np.concatenate(labels)))
+        return test
+
+
+def _control_scores(errors: np.ndarray, pred: np.ndarray, label: np.ndarray) -> dict[str, float]:
+    with np.errstate(invalid="ignore", over="ignore"):
+        off_path = pooled_nmse(torch.from_numpy(pred), torch.from_numpy(label))
+    return {"tau_jacobian_error": float(np.median(errors)), "off_path_nmse": off_path}
