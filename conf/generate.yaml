@@ -3,6 +3,7 @@
 defaults:
   - env: flat_horizontal
   - regime: smooth   # merged onto env by conf/env/<env>.yaml; an explicit env.* override wins over it
+  - excitation: none # none|dither: env.excitation (conf/excitation/); env.excitation.* overrides win
   - paths: default
   - override hydra/job_logging: stderr   # stdout holds only the dataset directory
   - _self_

@@ -5,6 +5,7 @@
 defaults:
   - scenario: flat
   - regime: smooth         # merged onto every scenario env; scenario.envs.<env>.* overrides win over it
+  - excitation: none       # none|dither: every scenario env's `excitation` node (conf/excitation/)
   - model: pgnn
   - lambda_schedule: constant
   - data: default

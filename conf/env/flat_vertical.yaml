@@ -4,6 +4,7 @@ defaults:
   - scene@_here_: panda_cone
   - _self_
   - /regime@_here_: ${regime}   # last: the regime overrides this file (conf/regime/)
+  - /excitation@excitation: ${excitation}   # the excitation node (conf/excitation/)
 
 name: flat_vertical
 n_trajectories: 60

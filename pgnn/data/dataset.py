@@ -71,17 +71,29 @@ def resolve_data_dir(data_dir: str | os.PathLike | None) -> pathlib.Path:
 
 
 def config_hash(env_cfg: DictConfig) -> str:
-    """Hash of everything that determines the data: the env config and the software that simulates it."""
+    """Hash of everything that determines the data: the env config and the software that simulates it.
+
+    ``excitation=none`` (or no ``excitation`` node) is left out: it changes nothing in the data, and
+    every dataset made before excitation existed keeps its hash. Any other excitation is hashed.
+    """
     import mujoco_menagerie
 
     robot = mujoco_menagerie.get(env_cfg.robot.menagerie_name)
+    env = OmegaConf.to_container(env_cfg, resolve=True)
+    if excitation_name(env_cfg) == "none":
+        env.pop("excitation", None)
     payload = {
         "format_version": FORMAT_VERSION,
-        "env": OmegaConf.to_container(env_cfg, resolve=True),
+        "env": env,
         "mujoco": mujoco.__version__,
         "menagerie_model": robot.oid,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def excitation_name(env_cfg: DictConfig) -> str:
+    """The env's excitation (``conf/excitation/``): ``none`` when it has no ``excitation`` node."""
+    return str(OmegaConf.select(env_cfg, "excitation.name", default="none"))
 
 
 def dataset_dir(env_cfg: DictConfig, data_dir: str | os.PathLike | None = None) -> pathlib.Path:
@@ -112,9 +124,10 @@ def load_dataset(env_cfg: DictConfig, *, data_dir: str | os.PathLike | None = No
         _discard(target)
         _remove_stale_temporaries(target)
         log.info(
-            "generating %s (regime %s): %d trajectories of %g s with %d worker(s) into %s",
+            "generating %s (regime %s, excitation %s): %d trajectories of %g s with %d worker(s) into %s",
             env_cfg.name,
             env_cfg.regime,
+            excitation_name(env_cfg),
             int(env_cfg.n_trajectories),
             float(env_cfg.period_s),
             workers,
@@ -249,6 +262,7 @@ def _metadata(env_cfg, target, circles, stats, arrays, workers, seconds, preview
         "format_version": FORMAT_VERSION,
         "env": env_cfg.name,
         "regime": env_cfg.regime,
+        "excitation": excitation_name(env_cfg),
         "hash": target.name.rsplit("-", 1)[1],
         "config": OmegaConf.to_container(env_cfg, resolve=True),
         "versions": {

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from pgnn.errors import ConfigError
 from pgnn.sim import FRICTION_CONES, INTEGRATORS, OBSERVATION_KINDS, Observation
+from pgnn.sim.excitation import NAMES as EXCITATIONS
 
 
 def _number(v: Any) -> bool:
@@ -134,6 +135,33 @@ def validate_env(env_cfg: DictConfig, *, key_prefix: str = "env") -> None:
             f"{key_prefix}.cone.height={env_cfg.cone.height!r}"
         )
     _validate_measured_observation(env_cfg, key_prefix)
+    _validate_excitation(env_cfg, key_prefix)
+
+
+def _validate_excitation(env_cfg: DictConfig, key_prefix: str) -> None:
+    """``excitation`` (optional: none when missing): a known name; a dither's level and bandwidth."""
+    name = OmegaConf.select(env_cfg, "excitation.name", default="none")
+    if name not in EXCITATIONS:
+        raise ConfigError(f"{key_prefix}.excitation.name={name!r} is invalid: allowed one of {list(EXCITATIONS)}")
+    if name == "none":
+        return
+    limits = list(env_cfg.robot.torque_limits)
+    level = OmegaConf.select(env_cfg, "excitation.level")
+    if not (_vector(7, _non_negative)(level) and all(x < 0.1 * lim for x, lim in zip(level, limits, strict=True))):
+        plain = OmegaConf.to_container(level) if isinstance(level, ListConfig) else level
+        raise ConfigError(
+            f"{key_prefix}.excitation.level={plain!r} is invalid: allowed 7 numbers >= 0 (N m, RMS per joint), "
+            f"each below a tenth of its motor limit {key_prefix}.robot.torque_limits={limits!r}"
+        )
+    bandwidth = OmegaConf.select(env_cfg, "excitation.bandwidth_hz")
+    low = 1.0 / (env_cfg.sim.settle_s + env_cfg.period_s)  # the lowest frequency of a trajectory's stream
+    high = 0.5 / env_cfg.sim.timestep  # the simulation rate's Nyquist frequency
+    if not (_number(bandwidth) and low <= bandwidth <= high):
+        raise ConfigError(
+            f"{key_prefix}.excitation.bandwidth_hz={bandwidth!r} is invalid: allowed a number in [{low:g}, {high:g}] "
+            f"(Hz: from 1 / ({key_prefix}.sim.settle_s + {key_prefix}.period_s) to the Nyquist frequency of "
+            f"{key_prefix}.sim.timestep)"
+        )
 
 
 def _validate_measured_observation(env_cfg: DictConfig, key_prefix: str) -> None:

@@ -13,6 +13,10 @@ controller pressing the lifted tip onto the plane) dies out before anything is r
 
 The contact quantities (phi, u, J_c, J̇_c q̇, M⁻¹J_cᵀu, with ``env.phi.tolerance``) are
 ``pgnn.sim.contact``'s, the same the closed-loop harness gives a model.
+
+With ``env.excitation`` a dither (``pgnn.sim.excitation``) is added to the controller's torque at
+every step, settling phase included; the recorded torque is the applied one (after the dither and
+the clipping to the motor limits), and the label is MuJoCo's acceleration for it.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from pgnn.errors import ConfigError, IKError
 from pgnn.sim.circles import Circle, desired_tip_path
 from pgnn.sim.contact import ContactScratch, record_contact
 from pgnn.sim.controller import ComputedTorque
+from pgnn.sim.excitation import Excitation, apply, trajectory_rng
 from pgnn.sim.ik import IKSettings, solve_path, tip_pose
 from pgnn.sim.observation import Observation, measure
 from pgnn.sim.scene import Scene
@@ -177,18 +182,37 @@ def rollout(
     steps = simulation_steps(env_cfg)
     times = steps * scene.model.opt.timestep
     reference = periodic_cubic_spline(q_waypoints, period=float(env_cfg.period_s), times=times)
-    out, saturated, q_stream, rows = _simulate(scene, env_cfg, steps, times, reference=reference, q_start=q_start)
+    excitation = Excitation.from_env(env_cfg)
+    dither = excitation.torque(len(steps), scene.model.opt.timestep, trajectory_rng(env_cfg.seed, circle.index))
+    out, saturated, q_stream, rows = _simulate(
+        scene, env_cfg, steps, times, reference=reference, q_start=q_start, dither=dither
+    )
     out["traj"][:] = circle.index
     out["tip_dist"][:] = scene.plane.signed_distance(out["tip_pos"])
     _observe(scene, env_cfg, circle, out, q_stream=q_stream, rows=rows)
-    return out, _stats(scene, out, saturated, reference[0][rows])
+    stats = _stats(scene, out, saturated, reference[0][rows])
+    if dither is not None:  # N m per joint, at the recorded samples (the target level is over the whole stream)
+        stats["dither_rms"] = np.sqrt(np.mean(dither[rows] ** 2, axis=0)).round(6).tolist()
+    return out, stats
 
 
 _NOISE_STREAM = 1  # seeds a trajectory's measurement noise apart from its circle (both derive from env.seed)
 
 
-def _simulate(scene: Scene, env_cfg, steps: np.ndarray, times: np.ndarray, *, reference: tuple, q_start: np.ndarray):
+def _simulate(
+    scene: Scene,
+    env_cfg,
+    steps: np.ndarray,
+    times: np.ndarray,
+    *,
+    reference: tuple,
+    q_start: np.ndarray,
+    dither: np.ndarray | None = None,
+):
     """Step MuJoCo under the controller along ``reference`` (q, qd, qdd at ``steps``), recording the circle's samples.
+
+    ``dither`` (one row per step, N m), if given, is added to the controller's torque and the sum
+    clipped to the motor limits (``pgnn.sim.excitation.apply``); None leaves the torque untouched.
 
     Returns:
         The samples (``SAMPLE_FIELDS``; the measured fields and ``traj``, ``tip_dist`` not yet
@@ -216,6 +240,9 @@ def _simulate(scene: Scene, env_cfg, steps: np.ndarray, times: np.ndarray, *, re
     for k, step in enumerate(steps):
         mujoco.mj_step1(model, data)
         tau, clipped = controller(model, data, q_ref[k], qd_ref[k], qdd_ref[k])
+        if dither is not None:
+            tau, clipped_sum = apply(tau, dither[k], scene.torque_limits)
+            clipped = clipped or clipped_sum
         data.ctrl[:] = tau
         q_stream[k] = data.qpos
         record = 0 <= step < recorded_steps and step % substeps == 0
