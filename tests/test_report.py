@@ -24,7 +24,7 @@ from helpers.paths import REPO
 from helpers.statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
-from pgnn.reporting.tables import Stat, model_sort_key
+from pgnn.reporting.tables import METRICS, Stat, model_sort_key
 from pgnn.results import RESULTS_FILE, RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 
 SEEDS = range(6)
@@ -537,11 +537,17 @@ def test_report_reads_what_training_writes(tmp_path, data_dir):
         assert results["test"]["mse"] == tests[model]["mse"]
     text = report([tmp_path / "runs"], tmp_path / "report").read_text()
     assert "2 finished runs" in text
+    header = _cells(text, "| Environment |", "Table 1")
     for model in ("ffnn", "pgnn"):
-        cells = _cells(text, f"| Flat plane | {model.upper()} |")
-        for column, key in ((2, "nmse"), (3, "mse_phys"), (4, "mse")):
-            assert float(cells[column]) == pytest.approx(tests[model][key], rel=5e-4)
-        assert cells[6] == "1"  # one seed: no interval
+        cells = dict(zip(header, _cells(text, f"| Flat plane | {model.upper()} |"), strict=True))
+        # every test metric training recorded is in its column (the control metrics too, where recorded)
+        recorded = [k for k in METRICS if isinstance(tests[model].get(k), float) and METRICS[k] in cells]
+        assert {"nmse", "mse_phys", "mse"} <= set(recorded)
+        control = ("nmse_pooled", "tip_acc_rms", "tau_jacobian_error", "off_path_nmse", "tip_acc_normal_rms")
+        assert all(k in recorded for k in control if isinstance(tests[model].get(k), float))
+        for key in recorded:
+            assert float(cells[METRICS[key]]) == pytest.approx(tests[model][key], rel=5e-4), key
+        assert cells["seeds"] == "1"  # one seed: no interval
     ratio = _ratio_cells(text, "Flat plane")
     assert float(ratio[1]) == pytest.approx(tests["ffnn"]["nmse"] / tests["pgnn"]["nmse"], rel=5e-3)
     assert float(ratio[5]) == pytest.approx(tests["ffnn"]["mse"] / tests["pgnn"]["mse"], rel=5e-3)
@@ -650,3 +656,249 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
     assert rows[("pgnn", "2", "flat")]["rollout_tracking_rms_mm"] == ""  # undefined for that run
     assert rows[("pgnn", "5", "flat")]["rollout_diverged_fraction"] == ""  # no rollouts.json
     assert rows[("ffnn", "0", "incline")]["rollout_diverged_fraction"] == ""  # a stale one is not read
+
+
+# Runs that record the control metrics, excitation and prior error, on the flat plane:
+# (model, excitation, prior_error) -> per seed (nmse_pooled, tip_acc_rms, tau_jacobian_error). FFNN and PGNN
+# have no prior (prior_error null); rigid_body and the constant predictor are run once.
+CONTROL = {
+    ("constant", "none", None): [(1.0, 9.0, 1.0)],
+    ("rigid_body", "none", 0.0): [(0.05, 0.3, 0.0)],
+    ("rigid_body", "none", 0.1): [(0.09, 0.6, 0.1)],
+    ("ffnn", "none", None): [(0.30, 2.0, 1.8), (0.36, 2.6, 1.7), (0.33, 2.3, 1.9)],
+    ("pgnn", "none", None): [(0.28, 1.9, 1.75), (0.31, 2.1, 1.8), (0.30, 2.0, 1.85)],
+    ("ffnn", "dither", None): [(0.20, 1.2, 0.4), (0.22, 1.3, 0.5), (0.25, 1.1, 0.45)],
+    ("residual", "none", 0.0): [(0.010, 0.10, 0.02), (0.012, 0.12, 0.03), (0.011, 0.11, 0.025)],
+    ("residual", "none", 0.1): [(0.020, 0.20, 0.10), (0.024, 0.25, 0.12), (0.022, 0.22, 0.11)],
+}
+
+
+def _control_metrics(model: str, excitation: str, prior, seed: int) -> dict:
+    pooled, tip, jacobian = CONTROL[(model, excitation, prior)][seed]
+    return {
+        "nmse": 1e3 * pooled,  # ruled by the degenerate joint: nothing like the pooled one
+        "nmse_pooled": pooled,
+        "tip_acc_rms": tip,
+        "tip_acc_normal_rms": 0.5 * tip,
+        "tau_jacobian_error": jacobian,
+        "off_path_nmse": 10 * pooled,
+        "mse": 0.01 * pooled,
+        "mse_phys": 3 * pooled,
+        "violation_rate": 0.1,
+    }
+
+
+def _control_sweep(root: pathlib.Path) -> pathlib.Path:
+    """CONTROL's runs (each (excitation, prior error) in its own directory) and Table 1's 45° runs of
+    :data:`MSE` (seeds 0-2), which record none of the new keys (results written before them)."""
+    for (model, excitation, prior), values in CONTROL.items():
+        for seed in range(len(values)):
+            where = root / f"{excitation}_{prior}"
+            job = _write_job(where, "flat", model, seed, _control_metrics(model, excitation, prior, seed))
+            results = json.loads((job / RESULTS_FILE).read_text())
+            results.update(excitation=excitation, prior_error=prior, penalty={**results["penalty"]})
+            results["penalty"]["used"] = model == "pgnn"
+            if model in ("constant", "rigid_body"):
+                results["baseline"] = model
+            if excitation == "dither":  # the dithered data set
+                results["dataset_hashes"] = {"flat_horizontal": "dithered0123"}
+            (job / RESULTS_FILE).write_text(json.dumps(results))
+    for model, seed in itertools.product(("ffnn", "pgnn"), range(3)):
+        _write_job(root / "old", "incline", model, seed, _test_metrics("incline", model, seed))
+    return root
+
+
+def _column(text: str, section: str, header: str, row: str) -> str:
+    """The cell of the table row starting with ``row`` under ``header`` (a column heading) in ``## section``."""
+    headers = _cells(text, "| Environment |", section)
+    return _cells(text, row, section)[headers.index(header)]
+
+
+def _control_values(key: tuple, index: int) -> list[float]:
+    return [v[index] for v in CONTROL[key]]
+
+
+def _three_seed_ci(values) -> tuple[float, float]:
+    """The 95 % percentile bootstrap CI of the mean of 3 values: their range (a resample of one value three
+    times has probability 1/27 > 2.5 %, so each end's quantile is that extreme's mean, the value itself)."""
+    assert len(values) == 3
+    return min(values), max(values)
+
+
+def test_the_control_metrics_lead_the_tables_and_runs_of_another_excitation_or_prior_are_apart(tmp_path):
+    out = tmp_path / "report"
+    text = report([_control_sweep(tmp_path / "control")], out).read_text()
+    smooth, dither, prior = (f"Table 1 — learning discontinuous dynamics (regime `{k}`)" for k in (
+        "smooth", "smooth, excitation dither", "smooth, prior error 0.1"))  # fmt: skip
+    header = _cells(text, "| Environment |", smooth)
+    assert header[2:9] == [
+        "nMSE pooled",
+        "tip acc. RMS (m/s²)",
+        "nMSE",
+        "MSE phys (rad²/s⁴)",
+        "MSE (paper's standardisation)",
+        "paper",
+        "seeds",
+    ]
+    assert header[9:12] == ["∂q̈/∂τ error", "off-path nMSE", "tip normal acc. RMS, contact (m/s²)"]
+    assert "The per-joint nMSE is kept, but does not rank models" in _section(text, smooth)
+    for section, model, key in (
+        (smooth, "FFNN", ("ffnn", "none", None)),  # not pooled with the dithered runs
+        (dither, "FFNN", ("ffnn", "dither", None)),
+        (smooth, "residual", ("residual", "none", 0.0)),  # not pooled with the perturbed prior's
+        (prior, "residual", ("residual", "none", 0.1)),
+    ):
+        row = f"| Flat plane | {model} |"
+        for heading, index in (("nMSE pooled", 0), ("tip acc. RMS (m/s²)", 1), ("∂q̈/∂τ error", 2)):
+            values = _control_values(key, index)
+            _assert_estimate(_column(text, section, heading, row), np.mean(values), _three_seed_ci(values))
+        assert _column(text, section, "seeds", row) == "3"
+    # the exact prior's and the perturbed one's rigid_body, one run each: its value alone
+    assert _column(text, smooth, "nMSE pooled", "| Flat plane | rigid_body (baseline) |") == "0.05"
+    assert _column(text, prior, "nMSE pooled", "| Flat plane | rigid_body (baseline) |") == "0.09"
+    # models without a prior stand beside the perturbed prior's as they are (the same runs)
+    for model in ("constant (baseline)", "FFNN", "PGNN"):
+        row = f"| Flat plane | {model} |"
+        assert _cells(text, row, prior)[2:] == _cells(text, row, smooth)[2:]
+    assert _cells(text, "| Flat plane | PGNN |", dither)[2] == "no runs (**incomplete**)"
+    # results written before the control metrics: — in their columns, the rest as before
+    incline = "| 45° plane | FFNN |"
+    assert _column(text, smooth, "nMSE pooled", incline) == "—" and _column(text, smooth, "∂q̈/∂τ error", incline) == "—"
+    old = NMSE[("incline", "ffnn")][:3]
+    _assert_estimate(_column(text, smooth, "nMSE", incline), np.mean(old), _three_seed_ci(old))
+    # each FFNN / PGNN comparison once: the perturbed prior's sections show FFNN and PGNN, not a new comparison
+    conditions = _section(text, "Conditions map")
+    assert "`smooth, prior error 0.1`" not in conditions and "2 comparisons" in conditions
+    beyond = _section(text, "Models beyond the penalty (regime `smooth, prior error 0.1`)")
+    beyond_header = _cells(beyond, "| Environment |")
+    assert beyond_header[4:6] == ["nMSE pooled", "constant (baseline) nMSE pooled"]
+    residual = _cells(beyond, "| Flat plane | residual |")
+    assert residual[5] == "1" and residual[beyond_header.index("constant (baseline) ∂q̈/∂τ error")] == "1"
+
+
+def test_results_csv_has_excitation_prior_error_and_the_control_metrics(sweep, tmp_path):
+    out = tmp_path / "report"
+    report([_control_sweep(tmp_path / "control")], out)
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == sum(map(len, CONTROL.values())) + 6  # a run shown beside another prior is one row
+    by = {(r["model"], r["excitation"], r["prior_error"], r["scenario"], r["seed"]): r for r in rows}
+    dithered = by[("ffnn", "dither", "", "flat", "1")]
+    assert float(dithered["nmse_pooled"]) == 0.22 and float(dithered["tau_jacobian_error"]) == 0.5
+    assert float(dithered["tip_acc_rms"]) == 1.3 and float(dithered["tip_acc_normal_rms"]) == 0.65
+    assert float(dithered["off_path_nmse"]) == pytest.approx(2.2)
+    assert float(by[("residual", "none", "0.1", "flat", "2")]["nmse_pooled"]) == 0.022
+    assert float(by[("rigid_body", "none", "0.0", "flat", "0")]["tau_jacobian_error"]) == 0.0
+    old = by[("ffnn", "none", "", "incline", "0")]  # written before excitation and the control metrics
+    assert [old[k] for k in ("nmse_pooled", "tip_acc_rms", "tau_jacobian_error", "off_path_nmse")] == [""] * 4
+    assert float(old["nmse"]) == NMSE[("incline", "ffnn")][0]
+    # today's sweeps: the new columns are there, empty, and the report reads as before (no new column)
+    text = report([sweep], tmp_path / "old").read_text()
+    assert "nMSE pooled" not in text and "∂q̈/∂τ error" not in text
+    header = next(csv.reader((tmp_path / "old" / "results.csv").open()))
+    assert header[9:18] == [
+        "excitation",
+        "prior_error",
+        "nmse_pooled",
+        "tip_acc_rms",
+        "tip_acc_normal_rms",
+        "tau_jacobian_error",
+        "off_path_nmse",
+        "nmse",
+        "mse_phys",
+    ]
+    assert {r["excitation"] for r in csv.DictReader((tmp_path / "old" / "results.csv").open())} == {"none"}
+
+
+# Rolled-out test trajectories per run, (model, excitation, prior_error) -> per seed [(tip tracking RMS mm,
+# max penetration mm, MuJoCo's max penetration mm, diverged)]; tracking None: the state blew up.
+LOOP = {
+    ("constant", "none", None): [[(800.0, 9.0, 0.01, True), (None, 12.0, 0.02, True), (700.0, 7.0, 0.01, True)]],
+    ("rigid_body", "none", 0.0): [[(1.5, 1.40, 0.01, False), (1.7, 1.45, 0.02, False), (1.6, 1.42, 0.00, False)]],
+    ("rigid_body", "none", 0.1): [[(3.0, 1.9, 0.01, False), (3.4, 2.1, 0.02, False), (2.9, 2.0, 0.00, False)]],
+    ("ffnn", "none", None): [
+        [(600.0, 3.0, 0.01, True), (None, 5.0, 0.02, True), (520.0, 2.0, 0.01, True)],
+        [(700.0, 4.0, 0.01, True), (650.0, 3.5, 0.02, True), (610.0, 2.5, 0.00, False)],
+        [(None, 6.0, 0.01, True), (None, 6.5, 0.02, True), (580.0, 1.0, 0.01, True)],
+    ],
+    ("residual", "none", 0.1): [
+        [(0.9, 0.05, 0.01, False), (1.1, 0.07, 0.02, False), (1.0, 0.06, 0.00, False)],
+        [(0.8, 0.04, 0.01, False), (1.3, 0.09, 0.02, False), (1.2, 0.05, 0.01, False)],
+        [(1.0, 0.06, 0.01, False), (0.7, 0.03, 0.02, False), (9.0, 0.30, 0.00, True)],
+    ],
+}
+
+
+def _write_loop_rollouts(root: pathlib.Path) -> None:
+    for (model, excitation, prior), per_seed in LOOP.items():
+        for seed, trajectories in enumerate(per_seed):
+            job = root / f"{excitation}_{prior}" / "flat" / model / "constant_50" / f"seed{seed}"
+            _write_rollouts(job, {"diverged_fraction": float(np.mean([t[3] for t in trajectories]))})
+            rollouts = json.loads((job / ROLLOUTS_FILE).read_text())
+            rollouts["per_env"]["flat_horizontal"]["trajectories"] = [
+                {"index": i, "tracking_rms_mm": rms, "penetration_max_mm": pen,
+                 "reference_penetration_max_mm": ref, "diverged": diverged}
+                for i, (rms, pen, ref, diverged) in enumerate(trajectories)
+            ]  # fmt: skip
+            (job / ROLLOUTS_FILE).write_text(json.dumps(rollouts))
+
+
+def _loop_medians(key: tuple, index) -> list[float]:
+    """Per seed: the median over its trajectories of one column (index into LOOP's tuples, or "excess")."""
+    out = []
+    for trajectories in LOOP[key]:
+        if index == "excess":
+            values = [t[1] - t[2] for t in trajectories]
+        else:
+            values = [t[index] for t in trajectories if t[index] is not None]
+        out.append(float(np.median(values)))
+    return out
+
+
+def test_the_closed_loop_map_has_every_model_per_condition_with_mujocos_penetration(tmp_path):
+    root = _control_sweep(tmp_path / "control")
+    _write_loop_rollouts(root)
+    out = tmp_path / "report"
+    text = report([root], out).read_text()
+    section = _section(text, "Closed-loop map")
+    header = _cells(section, "| regime |")
+    assert header == [
+        "regime",
+        "Environment",
+        "Model",
+        "seeds",
+        "diverged fraction",
+        "median tip RMS (mm)",
+        "median max penetration (mm)",
+        "median max penetration, MuJoCo (mm)",
+        "median excess over MuJoCo (mm)",
+    ]
+    rows = [_cells(line, "|") for line in section.splitlines() if line.startswith("| `smooth")]
+    assert [(r[0], r[2]) for r in rows] == [
+        ("`smooth`", "constant (baseline)"),
+        ("`smooth`", "rigid_body (baseline)"),
+        ("`smooth`", "FFNN"),
+        ("`smooth, prior error 0.1`", "constant (baseline)"),  # no prior: the same run beside every error
+        ("`smooth, prior error 0.1`", "rigid_body (baseline)"),
+        ("`smooth, prior error 0.1`", "FFNN"),
+        ("`smooth, prior error 0.1`", "residual"),
+    ]
+    by = {(r[0], r[2]): r for r in rows}
+    rigid = by[("`smooth`", "rigid_body (baseline)")]
+    # one run: medians of its three trajectories (excess: of 1.39, 1.43, 1.42)
+    assert rigid[3:] == ["1", "0", "1.6", "1.42", "0.01", "1.42"]
+    assert by[("`smooth, prior error 0.1`", "rigid_body (baseline)")][5:7] == ["3", "2"]
+    assert by[("`smooth`", "FFNN")][3:] == by[("`smooth, prior error 0.1`", "FFNN")][3:]
+    for label, key in (("`smooth`", ("ffnn", "none", None)), ("`smooth, prior error 0.1`", ("residual", "none", 0.1))):
+        row = by[(label, "FFNN" if key[0] == "ffnn" else "residual")]
+        assert row[3] == "3"
+        diverged = [float(np.mean([t[3] for t in ts])) for ts in LOOP[key]]
+        for column, values in (
+            (4, diverged),
+            (5, _loop_medians(key, 0)),  # over the trajectories that did not blow up
+            (6, _loop_medians(key, 1)),
+            (7, _loop_medians(key, 2)),
+            (8, _loop_medians(key, "excess")),
+        ):
+            _assert_estimate(row[column], np.mean(values), _three_seed_ci(values))
+    assert "![closed-loop map](closed_loop_map.png)" in section
+    assert (out / "closed_loop_map.png").read_bytes()[:4] == b"\x89PNG"

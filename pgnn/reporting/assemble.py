@@ -11,6 +11,7 @@ import pathlib
 from pgnn.reporting.collect import Sweep
 from pgnn.reporting.sections.ablation import Ablation
 from pgnn.reporting.sections.base import Scope, Section
+from pgnn.reporting.sections.closed_loop_map import ClosedLoopMap
 from pgnn.reporting.sections.completeness import Completeness
 from pgnn.reporting.sections.conditions_map import ConditionsMap
 from pgnn.reporting.sections.data_efficiency import DataEfficiency
@@ -22,7 +23,8 @@ from pgnn.reporting.sections.rollouts import Rollouts
 from pgnn.reporting.sections.tip_height import TipHeight
 from pgnn.reporting.tables import Cell, group
 
-SWEEP_SECTIONS: tuple[type[Section], ...] = (Completeness, ConditionsMap, TipHeight)  # once, over every key
+# once, over every key
+SWEEP_SECTIONS: tuple[type[Section], ...] = (Completeness, ConditionsMap, ClosedLoopMap, TipHeight)
 # once per section key, in key order: runs of different regimes or protocols are never in one table
 KEY_SECTIONS: tuple[type[Section], ...] = (
     Table1,
