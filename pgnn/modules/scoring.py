@@ -56,14 +56,8 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
     def masked(mask: Tensor) -> float:
         return float(per_sample[mask].mean()) if bool(mask.any()) else math.nan
 
-    def violations(qdd: Tensor) -> tuple[float, float]:
-        jdot = out["jdot_qd"] if second_order else None
-        s = losses.contact_acceleration(qdd=qdd, u=out["u"], jc=out["jc"], jdot_qd=jdot)
-        n_c, n_v, relu_sum = losses.violation_sums(s.double(), phi=out["phi"]).tolist()
-        return (n_v / n_c, relu_sum / n_c) if n_c else (math.nan, math.nan)
-
-    rate, mean = violations(out["qdd_pred"])
-    rate_true, mean_true = violations(out["qdd_true"])
+    rate, mean = _violations(out, out["qdd_pred"], second_order=second_order)
+    rate_true, mean_true = _violations(out, out["qdd_true"], second_order=second_order)
     nmse_per_joint = torch.where(variance > 0, err_phys / variance, torch.full_like(err_phys, math.nan))
     tip_rms, normal_rms = tip_acceleration_errors(out)
     return {
@@ -87,6 +81,14 @@ def score_predictions(out: dict[str, Tensor], *, second_order: bool) -> dict:
         "n_trajectories": int(trajs.numel()),
         "n_contact": int(contact.sum()),
     }
+
+
+def _violations(out: dict[str, Tensor], qdd: Tensor, *, second_order: bool) -> tuple[float, float]:
+    """Violation rate and mean violation of ``qdd`` over the in-contact samples of ``out`` (NaN without any)."""
+    jdot = out["jdot_qd"] if second_order else None
+    s = losses.contact_acceleration(qdd=qdd, u=out["u"], jc=out["jc"], jdot_qd=jdot)
+    n_c, n_v, relu_sum = losses.violation_sums(s.double(), phi=out["phi"]).tolist()
+    return (n_v / n_c, relu_sum / n_c) if n_c else (math.nan, math.nan)
 
 
 def pooled_nmse(qdd_pred: Tensor, qdd_true: Tensor) -> float:

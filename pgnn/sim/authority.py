@@ -34,7 +34,7 @@ from pgnn.sim.harness import Predict
 from pgnn.sim.scene import Scene
 
 TAU_STEP = 1e-2  # N m: central-difference step on each joint torque (both Jacobians; see docs/training.md)
-STATES_PER_ENV = 128  # test states per environment at which both metrics are computed
+STATES_PER_ENV = 256  # test states per environment at which both metrics are computed
 SIGMA_Q = 1e-3  # rad: std of the off-path joint-position perturbation
 SIGMA_QD = 1e-2  # rad/s: std of the off-path joint-velocity perturbation
 OFF_PATH_SEED = 24  # with the environment's name, seeds the perturbations
