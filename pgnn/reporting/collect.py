@@ -157,7 +157,7 @@ class Unfinished:
             model=OmegaConf.select(cfg, "model.name"),
             seed=OmegaConf.select(cfg, "seed"),
             regime=OmegaConf.select(cfg, "regime.regime", default=NO_REGIME),
-            excitation=OmegaConf.select(cfg, "excitation", default=None) or NO_EXCITATION,
+            excitation=OmegaConf.select(cfg, "excitation.name", default=None) or NO_EXCITATION,
             prior_error=float(OmegaConf.select(cfg, "model.prior.error", default=None) or EXACT_PRIOR),
         )
 
