@@ -78,6 +78,12 @@ def export(checkpoint: str | os.PathLike, *, fmt: str, out: str | os.PathLike | 
             f"checkpoint {str(checkpoint)!r} is a projected model ({module.projection} metric): its prediction needs "
             "J_c and M⁻¹J_cᵀu as inputs, which the exported (q, qd, tau, u, phi) model does not take; not exported"
         )
+    if module.structure is not None:  # its prior's terms are MuJoCo's, computed outside the network
+        raise ConfigError(
+            f"checkpoint {str(checkpoint)!r} is a {module.structure} model on the rigid-body prior: its prediction "
+            "needs the prior's q̈ and M⁻¹J_cᵀ at each state (pgnn.sim.prior), which the exported (q, qd, tau, u, phi) "
+            "model does not take; not exported. Use it in Python: pgnn.modules.predictors.network_predictor"
+        )
     physical = Float64Interface(PhysicalDynamics(module.net, module.normaliser)).eval()
     n = module.normaliser.y_mean.numel()
     if module.normaliser.x_mean.numel() != 3 * n + 4:

@@ -40,6 +40,7 @@ from pgnn.sim.evaluation import evaluate_model
 from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
 from pgnn.training import build_datamodule
+from pgnn.training.build import model_prior
 
 
 def settings(trajectories: int | None = None) -> dict[str, Any]:
@@ -115,7 +116,7 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
         if network is not None:
             predict = network_predictor(network, build_scene(datamodule.envs[env]))
         else:
-            predict = baseline_predict(str(baseline), datamodule, env=env)
+            predict = baseline_predict(str(baseline), datamodule, env=env, prior=model_prior(cfg))
         per_env[env] = _roll_out_env(datamodule, env, predict, trajectories)
     rollouts = {
         "format_version": ROLLOUTS_FORMAT_VERSION,

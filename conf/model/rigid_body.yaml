@@ -9,3 +9,6 @@ defaults:
 name: rigid_body
 use_penalty: false
 baseline: rigid_body
+prior:
+  error: 0.0               # relative error of every link's mass, inertia and centre of mass (pgnn/sim/prior.py)
+  seed: 0

@@ -13,6 +13,10 @@ the training split's mean and std (paper 5.1: inputs at zero mean, unit variance
 included, so the network sees one consistent scale; a column that is constant in training
 (e.g. u_x on a flat plane) is only centred. The penalty fields (phi, u, J_c, J̇_c q̇) stay in
 physical units, and L_IMP is computed on the de-standardised prediction.
+
+With a rigid-body ``prior`` (the structured models, ``pgnn.modules.structure``) every sample also
+carries the prior's q̈ at its (q, q̇, τ), ``prior_qdd``, and ``minv_jct = M_prior⁻¹ J_cᵀ``,
+computed once here in the sample's own scene with ``model.prior.error`` (``pgnn.sim.prior``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ from pgnn.data.dataset import Dataset, load_dataset, validate_env_config
 from pgnn.data.splits import HOLDOUTS, Split, largest_radius_trajectories, split_trajectories, transfer_split
 from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
+from pgnn.modules.structure import PRIOR_FIELDS
+from pgnn.sim import build_scene
+from pgnn.sim.prior import rigid_body_prior
 
 INPUT_FIELDS = ("q", "qd", "tau", "u", "phi")  # network input, in this order: 3n + 4 = 25 columns
 TARGET_FIELD = "qdd"
@@ -122,6 +129,8 @@ class ContactDataModule(L.LightningDataModule):
             seeds; one for a single run). Settable before each fit.
         steps_per_block: Training minibatches handed to the module at once (it steps through
             them one by one); amortises the per-step framework cost, changes no result.
+        prior: ``{"error": ε, "seed": s}``: give every sample the rigid-body prior's terms
+            (``PRIOR_FIELDS``) for a structured model; None: none.
     """
 
     def __init__(
@@ -141,6 +150,7 @@ class ContactDataModule(L.LightningDataModule):
         train_trajectories: int | None = None,
         shuffle_seeds: Sequence[int] = (0,),
         steps_per_block: int = 1,
+        prior: Mapping[str, float] | None = None,
     ) -> None:
         super().__init__()
         _check_scenario(envs, train, test, holdout=holdout, workers=workers)
@@ -153,6 +163,7 @@ class ContactDataModule(L.LightningDataModule):
         self.eval_batch_size = int(eval_batch_size)
         self.shuffle_seeds = [int(seed) for seed in shuffle_seeds]
         self.steps_per_block = int(steps_per_block)
+        self.prior = None if prior is None else {"error": float(prior["error"]), "seed": int(prior["seed"])}
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
         self.splits: dict[str, Split] = {
@@ -220,12 +231,17 @@ class ContactDataModule(L.LightningDataModule):
         raw = {part: {k: np.concatenate([r[k] for r in rows]) for k in rows[0]} for part, rows in raw.items()}
         x_train = torch.from_numpy(raw["train"]["x"])
         y_train = torch.from_numpy(raw["train"]["y"])
-        self.normaliser = Normaliser(x_train.shape[1], y_train.shape[1]).fit(x_train, y_train)
+        self.normaliser = Normaliser(x_train.shape[1], y_train.shape[1], prior=self.prior is not None)
+        self.normaliser.fit(x_train, y_train)
+        if self.prior is not None:
+            train = {k: torch.from_numpy(raw["train"][k]) for k in ("y", *PRIOR_FIELDS, "jc", "u", "phi")}
+            self.normaliser.fit_prior(*train.values())
         for part, arrays in raw.items():
             tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
             tensors["x"] = self.normaliser.normalise_x(tensors["x"])
             tensors["y"] = self.normaliser.normalise_y(tensors["y"])
             keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ())
+            keep += PRIOR_FIELDS if self.prior is not None else ()
             self.parts[part] = {
                 k: v.to(torch.long if k in ("traj", "env") else torch.float32) for k, v in tensors.items() if k in keep
             }
@@ -249,7 +265,18 @@ class ContactDataModule(L.LightningDataModule):
         }
         # Globally unique trajectory ids: env index * 10^6 + trajectory index.
         rows["traj"] = self.env_names.index(name) * 1_000_000 + traj[mask]
+        if self.prior is not None:
+            rows.update(self._prior_terms(name, a["q"][mask], a["qd"][mask], a["tau"][mask], a["jc"][mask]))
         return rows
+
+    def _prior_terms(self, name: str, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, jc: np.ndarray) -> dict:
+        """``prior_qdd`` (N, n) and ``minv_jct`` (N, n, 3) of env ``name``'s prior at these samples (float64)."""
+        prior = rigid_body_prior(build_scene(self.envs[name]), error=self.prior["error"], seed=self.prior["seed"])
+        minv, h = prior.terms(q, qd)
+        return {
+            "prior_qdd": np.einsum("bij,bj->bi", minv, tau + h),
+            "minv_jct": np.matmul(minv, np.swapaxes(jc, 1, 2)),
+        }
 
     def _device(self) -> torch.device:
         trainer = getattr(self, "trainer", None)

@@ -29,8 +29,9 @@ from torch import Tensor
 
 from pgnn.errors import ConfigError
 from pgnn.modules.scoring import score_test_outputs
-from pgnn.sim import build_scene, rigid_body_qdd
+from pgnn.sim import build_scene
 from pgnn.sim.harness import Predict
+from pgnn.sim.prior import rigid_body_prior
 
 BASELINES = ("constant", "linear", "rigid_body")
 LINEAR_RCOND = 1e-6  # relative singular-value cut-off of the least-squares fit (see the module docstring)
@@ -111,13 +112,14 @@ def physical_inputs(datamodule, *, part: str = "test") -> dict[str, np.ndarray]:
     return out
 
 
-def predict_baseline(name: str, datamodule, *, part: str = "test") -> Tensor:
+def predict_baseline(name: str, datamodule, *, part: str = "test", prior: dict | None = None) -> Tensor:
     """One baseline's q̈ for the rows of ``datamodule.parts[part]``, fitted on the training part.
 
     Args:
         name: One of ``BASELINES``.
         datamodule: A ``ContactDataModule`` (set up here if it is not yet).
         part: ``"train"``, ``"val"`` or ``"test"`` (``rigid_body``: ``"val"`` or ``"test"``).
+        prior: ``rigid_body``'s ``{"error": ε, "seed": s}`` (``model.prior``); None: exact.
 
     Returns:
         (N, 7) q̈ in rad/s², float64.
@@ -145,11 +147,11 @@ def predict_baseline(name: str, datamodule, *, part: str = "test") -> Tensor:
     for e in np.unique(env):
         at = env == e
         scene = build_scene(datamodule.envs[datamodule.env_names[e]])
-        qdd[at] = rigid_body_qdd(scene, **{f: v[at] for f, v in inputs.items()})
+        qdd[at] = rigid_body_prior(scene, **(prior or {})).qdd(*(inputs[f][at] for f in _PHYSICAL_INPUTS))
     return torch.from_numpy(qdd)
 
 
-def baseline_test_outputs(name: str, datamodule) -> dict[str, Tensor]:
+def baseline_test_outputs(name: str, datamodule, *, prior: dict | None = None) -> dict[str, Tensor]:
     """The test outputs of a baseline, laid out as a network's (``MemberGroup.test_outputs``).
 
     Returns:
@@ -157,7 +159,7 @@ def baseline_test_outputs(name: str, datamodule) -> dict[str, Tensor]:
         ``env``) plus ``pred`` (N, 7) standardised, ``qdd_pred`` (N, 7) and ``qdd_true`` (N, 7) in
         rad/s², float32 as the networks' (``qdd_true`` de-standardised from ``y``, as theirs).
     """
-    qdd_pred = predict_baseline(name, datamodule, part="test")
+    qdd_pred = predict_baseline(name, datamodule, part="test", prior=prior)
     norm = datamodule.normaliser
     shared = {k: v.cpu() for k, v in datamodule.parts["test"].items()}
     pred = ((qdd_pred - norm.y_mean.double().cpu()) / norm.y_std.double().cpu()).to(torch.float32)
@@ -169,7 +171,7 @@ def baseline_test_outputs(name: str, datamodule) -> dict[str, Tensor]:
     }
 
 
-def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False) -> dict:
+def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False, prior: dict | None = None) -> dict:
     """Fit a baseline on the training part and score it on the test part, as a network is scored.
 
     Args:
@@ -181,10 +183,10 @@ def fit_and_test_baseline(name: str, datamodule, *, second_order: bool = False) 
         The metrics of ``score_predictions`` with ``per_env`` (environment index -> the same metrics),
         the structure of ``MemberGroup.test_metrics[k]``.
     """
-    return score_test_outputs(baseline_test_outputs(name, datamodule), second_order=second_order)
+    return score_test_outputs(baseline_test_outputs(name, datamodule, prior=prior), second_order=second_order)
 
 
-def baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
+def baseline_predictor(name: str, datamodule, *, env: str, prior: dict | None = None) -> Predict:
     """A baseline as a ``pgnn.sim.harness.Predict``, fitted on the training part as ``predict_baseline`` fits it.
 
     What ``fit_and_test_baseline`` scores at the recorded test inputs, made callable at any state:
@@ -208,8 +210,8 @@ def baseline_predictor(name: str, datamodule, *, env: str) -> Predict:
     if env not in datamodule.envs:
         raise ConfigError(f"env {env!r} is not one of the data module's: {sorted(datamodule.envs)}")
     if name == "rigid_body":
-        scene = build_scene(datamodule.envs[env])
-        return lambda q, qd, tau, u, phi: rigid_body_qdd(scene, q=q, qd=qd, tau=tau)
+        rigid_body = rigid_body_prior(build_scene(datamodule.envs[env]), **(prior or {}))
+        return lambda q, qd, tau, u, phi: rigid_body.qdd(q, qd, tau)
     datamodule.setup("fit")
     norm = datamodule.normaliser
     y_mean, y_std = norm.y_mean.double().cpu(), norm.y_std.double().cpu()

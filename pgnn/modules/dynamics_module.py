@@ -20,6 +20,7 @@ from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
+from pgnn.modules.structure import EXTRA_PARAMETERS, structured_qdd
 
 
 class DynamicsModule(nn.Module):
@@ -35,8 +36,12 @@ class DynamicsModule(nn.Module):
     def __init__(self, *, net: nn.Module, hparams: dict | None = None) -> None:
         super().__init__()
         self.net = net
-        self.normaliser = Normaliser(net.in_dim, net.out_dim)
         self.hparams = dict(hparams or {})
+        structure = self.structure
+        n_joints = net.out_dim if structure is None else (net.in_dim - 4) // 3  # inputs: 3n + 4
+        self.normaliser = Normaliser(net.in_dim, n_joints, prior=structure is not None)
+        for name in EXTRA_PARAMETERS.get(structure, ()):  # a structure's own parameters (μ), one member's
+            self.register_parameter(name, nn.Parameter(torch.zeros(1, 1)))
 
     @classmethod
     def load(
@@ -67,15 +72,28 @@ class DynamicsModule(nn.Module):
             raise CheckpointError(f"member {k} is not in a group of {group.k}")
         hp = group.hparams
         hparams = {**dataclasses.asdict(group.specs[k]), **{key: hp[key] for key in ("net", "optimizer", "batch_size")}}
-        hparams["dataset_hashes"] = hp.get("dataset_hashes")
+        hparams.update({key: hp.get(key) for key in ("dataset_hashes", "structure", "prior")})
         model = cls(net=hydra.utils.instantiate(hp["net"]), hparams=hparams)
         model.net.load_state_dict(group.net.member_state_dict(k))
         model.normaliser.load_state_dict(group.normaliser.state_dict())
+        with torch.no_grad():
+            for name in EXTRA_PARAMETERS.get(model.structure, ()):
+                getattr(model, name).copy_(getattr(group.net, name)[k])
         return model
 
     def forward(self, x: Tensor) -> Tensor:
         """Standardised ``x: (B, 25)`` -> standardised ``q̈: (B, 7)``."""
         return self.net(x)
+
+    @property
+    def structure(self) -> str | None:
+        """``"residual"`` or ``"contact_force"`` for a model on the rigid-body prior, else None."""
+        return self.hparams.get("structure")
+
+    @property
+    def prior(self) -> dict | None:
+        """The prior's ``{"error": ε, "seed": s}`` of a structured model (``pgnn.sim.prior``), else None."""
+        return self.hparams.get("prior")
 
     @property
     def projection(self) -> str | None:
@@ -94,6 +112,8 @@ class DynamicsModule(nn.Module):
         jc: Tensor | None = None,
         minv_a: Tensor | None = None,
         jdot_qd: Tensor | None = None,
+        prior_qdd: Tensor | None = None,
+        minv_jct: Tensor | None = None,
     ) -> Tensor:
         """Joint accelerations in rad/s^2 from physical inputs.
 
@@ -104,15 +124,21 @@ class DynamicsModule(nn.Module):
             jc, minv_a, jdot_qd: (B, 3, 7) contact Jacobian, (B, 7) M⁻¹J_cᵀu and (B, 3) J̇_c q̇ (the
                 latter for a second-order model): needed by a projected model only, which projects
                 its prediction onto the constraint with them.
+            prior_qdd, minv_jct: (B, 7) the rigid-body prior's q̈ at (q, qd, tau) and (B, 7, 3) its
+                M⁻¹J_cᵀ (``pgnn.sim.prior``, with ``self.prior``): needed by a structured model only.
 
         Returns:
             (B, 7) q̈ in rad/s^2.
 
         Raises:
-            ValueError: a projected model without ``jc`` and ``minv_a``.
+            ValueError: a projected model without ``jc`` and ``minv_a``, or a structured one without
+                the prior's terms.
         """
         device = self.normaliser.x_mean.device
-        qdd = PhysicalDynamics(self.net, self.normaliser)(*(t.to(device) for t in (q, qd, tau, u, phi)))
+        if self.structure is not None:
+            qdd = self._structured(q, qd, tau, u, phi, prior_qdd=prior_qdd, minv_jct=minv_jct)
+        else:
+            qdd = PhysicalDynamics(self.net, self.normaliser)(*(t.to(device) for t in (q, qd, tau, u, phi)))
         if self.projection is None:
             return qdd
         if jc is None or minv_a is None:
@@ -129,3 +155,17 @@ class DynamicsModule(nn.Module):
         return losses.project_onto_contact(
             qdd=qdd, u=u, jc=jc, phi=phi, direction=direction, jdot_qd=jdot_qd.to(device) if second else None
         )
+
+    def _structured(self, q, qd, tau, u, phi, *, prior_qdd: Tensor | None, minv_jct: Tensor | None) -> Tensor:
+        """A structured model's physical q̈ (``pgnn.modules.structure.structured_qdd``) in its precision."""
+        if prior_qdd is None or minv_jct is None:
+            raise ValueError(f"a {self.structure} model's predict needs prior_qdd and minv_jct (its rigid-body prior)")
+        norm = self.normaliser
+        device, dtype = norm.x_mean.device, norm.x_mean.dtype
+        q, qd, tau, u, phi, prior_qdd, minv_jct = (
+            t.to(device=device, dtype=dtype) for t in (q, qd, tau, u, phi, prior_qdd, minv_jct)
+        )
+        x = norm.normalise_x(torch.cat([q, qd, tau, u, phi.unsqueeze(1)], dim=1))
+        extra = [getattr(self, name) for name in EXTRA_PARAMETERS[self.structure]]
+        batch = {"prior_qdd": prior_qdd, "minv_jct": minv_jct, "u": u, "phi": phi}
+        return structured_qdd(self.structure, self.net(x), extra, batch, norm.structure_stats())

@@ -11,8 +11,7 @@ import torch
 from torch import Tensor
 
 from pgnn.modules.lambda_rules import Annealing
-from pgnn.modules.member_step import Variants, loss_terms
-from pgnn.modules.stacked import stacked_forward
+from pgnn.modules.member_step import Variants, loss_terms, predictions
 
 DIAGNOSTIC_EVERY = 500  # optimiser steps between gradient probes (cosine of ∇L_MSE and ∇L_IMP; 2 extra backward passes)
 
@@ -24,6 +23,7 @@ def gradient_probe(
     y_mean: Tensor,
     y_std: Tensor,
     variants: Variants,
+    stats: dict | None = None,
 ) -> dict[str, Tensor]:
     """∇θ L_MSE and ∇θ L_IMP of each member on its minibatch, without a step: ``(K,)`` each of
 
@@ -35,7 +35,8 @@ def gradient_probe(
 
     def term(name: str):
         def f(ps: list[Tensor]) -> Tensor:
-            return loss_terms(stacked_forward(ps, batch["x"]), batch, members, y_mean, y_std, variants)[name].sum()
+            pred = predictions(ps, batch, variants, stats)
+            return loss_terms(pred, batch, members, y_mean, y_std, variants, stats)[name].sum()
 
         return f
 

@@ -25,19 +25,20 @@ from typing import Any
 import lightning.pytorch as L
 import torch
 from omegaconf import OmegaConf
-from torch import Tensor
+from torch import Tensor, nn
 
-from pgnn.modules import compaction, losses
+from pgnn.modules import compaction
 from pgnn.modules.epoch_metrics import EpochSums, logged_name, train_metrics
 from pgnn.modules.gradient_probe import active_cosine, anneal, gradient_probe
 from pgnn.modules.lambda_rules import ReLoBRaLo
 from pgnn.modules.lightning_compat import count_optimizer_steps, steps_left
+from pgnn.modules.member_evaluation import MemberEvaluation
 from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec
-from pgnn.modules.member_step import TERMS, MemberStep, project
+from pgnn.modules.member_step import TERMS, MemberStep
 from pgnn.modules.networks import member_net
 from pgnn.modules.normaliser import Normaliser
-from pgnn.modules.scoring import score_test_outputs, validation_metrics
 from pgnn.modules.stacked import StackedMLP
+from pgnn.modules.structure import EXTRA_PARAMETERS, STRUCTURES
 
 # The member step is the optimiser (configure_optimizers returns None on purpose): Lightning's notice says nothing.
 warnings.filterwarnings("ignore", message=r"`LightningModule.configure_optimizers` returned `None`")
@@ -50,7 +51,17 @@ def _plain(value: Any) -> Any:
     return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
-class MemberGroup(L.LightningModule):
+def _stacked_net(net: dict, specs: Sequence[MemberSpec], structure: str | None) -> tuple[StackedMLP, Normaliser]:
+    """The members' stacked network (each made under its seed; a structure's own per-member parameters
+    after the layers) and the normaliser it needs (a structured model's has the prior's statistics)."""
+    stacked = StackedMLP([member_net(net, s.seed) for s in specs])
+    for name in EXTRA_PARAMETERS.get(structure, ()):
+        stacked.register_parameter(name, nn.Parameter(torch.zeros(len(specs), 1, 1)))
+    n_joints = stacked.out_dim if structure is None else (stacked.in_dim - 4) // 3  # inputs: 3n + 4
+    return stacked, Normaliser(stacked.in_dim, n_joints, prior=structure is not None)
+
+
+class MemberGroup(MemberEvaluation, L.LightningModule):
     """K forward-dynamics models trained together; member ``k`` trains as its run alone would.
 
     Args:
@@ -61,6 +72,10 @@ class MemberGroup(L.LightningModule):
         batch_size: Samples per optimiser step (paper: 16); a block is cut into slices of it.
         compile_step: Compile the member step (one warning and the uncompiled step where not possible).
         dataset_hashes: The training datasets' hashes, by environment (kept with the weights).
+        structure: ``"residual"`` or ``"contact_force"``: the members are physics-structured models on
+            the rigid-body prior (``pgnn.modules.structure``); None: plain networks.
+        prior: The prior's ``{"error": ε, "seed": s}`` (``model.prior``; kept so the model is rebuilt
+            with the prior it was trained on); None without a structure.
     """
 
     SHARED_STATE = ("normaliser.",)  # state_dict entries of the whole group; every other has a leading member dim
@@ -74,8 +89,12 @@ class MemberGroup(L.LightningModule):
         batch_size: int = 16,
         compile_step: bool = True,
         dataset_hashes: dict | None = None,
+        structure: str | None = None,
+        prior: dict | None = None,
     ) -> None:
         super().__init__()
+        if structure is not None and structure not in STRUCTURES:
+            raise ValueError(f"structure = {structure!r} is not one of {STRUCTURES}")
         specs = [m if isinstance(m, MemberSpec) else MemberSpec(**_plain(m)) for m in members]
         if not specs:
             raise ValueError("a MemberGroup needs at least one member")
@@ -89,17 +108,20 @@ class MemberGroup(L.LightningModule):
                 "batch_size": int(batch_size),
                 "compile_step": bool(compile_step),
                 "dataset_hashes": _plain(dataset_hashes),
+                "structure": structure,
+                "prior": _plain(prior),
             }
         )
+        self.structure = structure
         self.automatic_optimization = False
         self.k = len(specs)
         self.specs = specs
         self.schedules = [s.build_schedule() for s in specs]  # epoch -> λ; None: λ = 0 (FFNN)
         self.settings = MemberSettings(specs, self.schedules)
+        self.settings.variants = dataclasses.replace(self.settings.variants, structure=structure)
         self.adam = adam
         self.batch_size = int(batch_size)
-        self.net = StackedMLP([member_net(net, s.seed) for s in specs])
-        self.normaliser = Normaliser(self.net.in_dim, self.net.out_dim)
+        self.net, self.normaliser = _stacked_net(net, specs, structure)
         self._names = [name for name, _ in self.net.named_parameters()]
         self._register_state()
         self.compile_step = bool(compile_step)
@@ -256,7 +278,7 @@ class MemberGroup(L.LightningModule):
         params = state[0]
         hyper = self._hyper_tensor()
         y_mean, y_std = self.normaliser.y_mean, self.normaliser.y_std
-        variants = self.settings.variants
+        variants, stats = self.settings.variants, self.normaliser.structure_stats()
         collected: dict[str, list[Tensor]] = {key: [] for key in TERMS}
         sizes = []
         for i, start in enumerate(range(0, block["x"].shape[1], self.batch_size)):
@@ -266,7 +288,7 @@ class MemberGroup(L.LightningModule):
             self._steps_done += 1
             if variants.penalty and self._steps_done % self.settings.probe_every == 0:
                 self._probe(params, batch, step_settings, chosen)
-            terms = self.step(*state, hyper, batch, step_settings, y_mean, y_std, variants, rows=n)
+            terms = self.step(*state, hyper, batch, step_settings, y_mean, y_std, variants, stats, rows=n)
             for key in TERMS:
                 collected[key].append(terms[key])
             sizes.append(n)
@@ -287,7 +309,9 @@ class MemberGroup(L.LightningModule):
         ``settings`` are the stepped members' (all, or this epoch's ``chosen``); their λ is updated.
         """
         y_mean, y_std = self.normaliser.y_mean, self.normaliser.y_std
-        stats = gradient_probe(params, batch, settings, y_mean, y_std, self.settings.variants)
+        stats = gradient_probe(
+            params, batch, settings, y_mean, y_std, self.settings.variants, self.normaliser.structure_stats()
+        )
         cosine, count = active_cosine(stats, settings)
         if chosen is not None:
             cosine, count = (compaction.spread(v, chosen, self.k) for v in (cosine, count))
@@ -348,49 +372,3 @@ class MemberGroup(L.LightningModule):
             for key, value in values.items():
                 if isinstance(value, (int, float)) and not isinstance(value, bool):
                     self.log(logged_name(key, k, self.k), float(value), on_epoch=True)
-
-    # ---- validation and test ----------------------------------------------------------------------
-
-    def _predict(self, batch: dict[str, Tensor], projected: Tensor) -> Tensor:
-        """(K, B, n) standardised predictions of every member on a shared batch, projected where ``projected``."""
-        pred = self(batch["x"])
-        if not bool(projected.any()):
-            return pred
-        shared = {key: batch[key].expand(self.k, *batch[key].shape) for key in ("u", "jc", "phi", "jdot_qd", "minv_a")}
-        settings = {**self.member_settings(), "projected": projected}
-        return project(pred, shared, settings, self.normaliser.y_mean, self.normaliser.y_std)
-
-    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
-        pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch
-        err = (pred - batch["y"]) ** 2
-        self._sums.add("val/sq", err.sum(dim=(1, 2)))
-        self._sums.add("val/count", torch.full((), float(err[0].numel()), device=err.device))
-        phi = batch["phi"].expand(pred.shape[0], -1)
-        s = losses.members_contact_acceleration(self.normaliser.denormalise_y(pred), batch, self.settings.second_order)
-        self._sums.add("val/viol", losses.violation_sums(s, phi=phi))
-
-    def on_validation_epoch_end(self) -> None:
-        sums = self._sums.take("val/")
-        if sums:
-            self.val_metrics = validation_metrics(sums)
-            self._log_members(self.val_metrics)
-
-    def on_test_epoch_start(self) -> None:
-        self._test_batches = []
-
-    def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
-        self._test_batches.append({**batch, "pred": self._predict(batch, self.settings.projects).detach()})
-
-    def on_test_epoch_end(self) -> None:
-        keys = [k for k in self._test_batches[0] if k != "pred"]
-        shared = {k: torch.cat([b[k] for b in self._test_batches]) for k in keys}
-        preds = torch.cat([b["pred"] for b in self._test_batches], dim=1)  # (K, N, n)
-        self._test_batches = []
-        qdd_true = self.normaliser.denormalise_y(shared["y"])
-        self.test_outputs, self.test_metrics = [], []
-        for k, spec in enumerate(self.specs):
-            qdd_pred = self.normaliser.denormalise_y(preds[k])
-            out = {**shared, "pred": preds[k], "qdd_pred": qdd_pred, "qdd_true": qdd_true}
-            self.test_outputs.append(out)
-            self.test_metrics.append(score_test_outputs(out, second_order=spec.second_order))
-        self._log_members([{f"test/{key}": value for key, value in m.items()} for m in self.test_metrics])

@@ -28,6 +28,7 @@ from torch.func import grad_and_value
 from pgnn.modules import losses
 from pgnn.modules.lambda_rules import ReLoBRaLo
 from pgnn.modules.stacked import stacked_forward
+from pgnn.modules.structure import EXTRA_PARAMETERS, residual_weights, structured_pred
 
 # Graphs kept per process: one per group shape (members, the compacted sizes once some stop,
 # widths, batch size, which loss variants occur). Dynamo's default of 8 would end a long
@@ -50,6 +51,21 @@ class Variants:
     second_order: bool  # some member includes uᵀ J̇_c q̇
     projection: bool = False  # some member projects its prediction onto the constraint
     relobralo: bool = False  # some member balances λ with ReLoBRaLo (updated in the step)
+    structure: str | None = None  # the group's physics structure (pgnn.modules.structure), None: a plain network
+
+
+def predictions(params: list[Tensor], batch: dict[str, Tensor], variants: Variants, stats: dict | None) -> Tensor:
+    """(K, B, n) standardised q̈ predictions of the stacked members on their minibatches ``batch``.
+
+    A plain network's outputs are its predictions; a structured model's (``variants.structure``)
+    outputs go through its structure (``structured_pred``) with the group's ``stats``, its own
+    per-member parameters being the last ``EXTRA_PARAMETERS`` of ``params``.
+    """
+    if variants.structure is None:
+        return stacked_forward(params, batch["x"])
+    n_net = len(params) - len(EXTRA_PARAMETERS[variants.structure])
+    out = stacked_forward(params[:n_net], batch["x"])
+    return structured_pred(variants.structure, out, params[n_net:], batch, stats)
 
 
 def loss_terms(
@@ -59,6 +75,7 @@ def loss_terms(
     y_mean: Tensor,
     y_std: Tensor,
     variants: Variants,
+    stats: dict | None = None,
 ) -> dict[str, Tensor]:
     """Each member's ``mse``, ``l_imp`` and ``loss = mse + λ · l_imp`` (paper Eq. 11): ``(K,)`` each.
 
@@ -70,10 +87,16 @@ def loss_terms(
             ``second_order``, ``projected``, ``euclidean`` (bool).
         y_mean, y_std: (n,) the targets' standardisation; L_IMP is computed on de-standardised q̈.
         variants: Which variants any member uses (the others are not computed).
+        stats: A structured group's statistics (``Normaliser.structure_stats``): a residual model's
+            MSE is that of its scaled residual (``residual_weights``).
     """
     if variants.projection:
         pred = project(pred, batch, members, y_mean, y_std)
-    mse = losses.mse(pred, batch["y"])
+    if variants.structure == "residual":
+        weights = residual_weights(stats)
+        mse = losses.mse(pred * weights, batch["y"] * weights)
+    else:
+        mse = losses.mse(pred, batch["y"])
     if not variants.penalty:
         zero = torch.zeros_like(mse)
         return {"mse": mse, "l_imp": zero, "loss": mse}
@@ -157,6 +180,7 @@ def member_step(
     y_mean: Tensor,
     y_std: Tensor,
     variants: Variants,
+    stats: dict | None = None,
 ) -> dict[str, Tensor]:
     """One Adam step of every active member on its own minibatch, in place; returns ``loss_terms`` before it.
 
@@ -167,12 +191,12 @@ def member_step(
         hyper: (4,) float64: lr, β1, β2, ε.
         batch: (K, B, ...) minibatches, one per member.
         members: (K,) settings (see ``loss_terms``) plus ``active`` (bool).
-        y_mean, y_std, variants: See ``loss_terms``.
+        y_mean, y_std, variants, stats: See ``loss_terms``.
     """
 
     def total(ps: list[Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
-        pred = stacked_forward(ps, batch["x"])
-        terms = loss_terms(pred, batch, members, y_mean, y_std, variants)
+        pred = predictions(ps, batch, variants, stats)
+        terms = loss_terms(pred, batch, members, y_mean, y_std, variants, stats)
         return terms["loss"].sum(), terms  # members' gradients stay independent under the sum
 
     grads, (_, terms) = grad_and_value(total, has_aux=True)(params)

@@ -15,14 +15,25 @@ class Normaliser(nn.Module):
     Args:
         in_dim: Input width.
         out_dim: Target width.
+        prior: Also hold the statistics of a structured model (``pgnn.modules.structure``): the
+            training residuals' RMS ``r_scale`` (q̈ − q̈_prior, per joint) and the RMS normal contact
+            force ``force_scale`` (N); set by ``fit_prior``. Such a model also holds ``x_varied``:
+            an input column that never varied in training (φ and u on the flat plane, where every
+            sample is in contact) is held at its training value, so a state the data never showed
+            (a lift-off) does not meet first-layer weights that never received a gradient.
     """
 
-    def __init__(self, in_dim: int, out_dim: int) -> None:
+    def __init__(self, in_dim: int, out_dim: int, *, prior: bool = False) -> None:
         super().__init__()
         self.register_buffer("x_mean", torch.zeros(in_dim))
         self.register_buffer("x_std", torch.ones(in_dim))
         self.register_buffer("y_mean", torch.zeros(out_dim))
         self.register_buffer("y_std", torch.ones(out_dim))
+        self.prior = bool(prior)
+        if self.prior:
+            self.register_buffer("r_scale", torch.ones(out_dim))
+            self.register_buffer("force_scale", torch.ones(()))
+            self.register_buffer("x_varied", torch.ones(in_dim, dtype=torch.bool))
 
     @torch.no_grad()
     def fit(self, x: Tensor, y: Tensor) -> Normaliser:
@@ -32,14 +43,50 @@ class Normaliser(nn.Module):
         for name, data in (("x", x), ("y", y)):
             mean = data.mean(0)
             std = data.std(0, unbiased=False)
+            if name == "x" and self.prior:
+                self.x_varied.copy_(std >= MIN_STD)
             std = torch.where(std < MIN_STD, torch.ones_like(std), std)
             getattr(self, f"{name}_mean").copy_(mean)
             getattr(self, f"{name}_std").copy_(std)
         return self
 
+    @torch.no_grad()
+    def fit_prior(
+        self, y: Tensor, prior_qdd: Tensor, minv_jct: Tensor, jc: Tensor, u: Tensor, phi: Tensor
+    ) -> Normaliser:
+        """Set a structured model's statistics from the training samples; returns self.
+
+        Args:
+            y: (N, n) physical targets q̈. prior_qdd: (N, n) the prior's q̈. minv_jct: (N, n, 3) M_prior⁻¹J_cᵀ.
+            jc: (N, 3, n) contact Jacobian. u: (N, 3) contact normal. phi: (N,) contact flag.
+
+        ``force_scale`` is the RMS over contact samples of the normal force that explains the normal
+        tip acceleration the prior misses: ``uᵀJ_c (q̈ − q̈_prior) / (uᵀ J_c M⁻¹J_cᵀ u)``; 1 N without contact.
+        """
+        residual = (y - prior_qdd).to(torch.float64)
+        rms = residual.pow(2).mean(0).sqrt()
+        self.r_scale.copy_(torch.where(rms < MIN_STD, torch.ones_like(rms), rms))
+        contact = phi > 0.5
+        if bool(contact.any()):
+            jc, u, minv_jct = (t[contact].to(torch.float64) for t in (jc, u, minv_jct))
+            missed = (u * torch.matmul(jc, residual[contact].unsqueeze(-1)).squeeze(-1)).sum(-1)
+            compliance = (u * torch.matmul(jc, torch.matmul(minv_jct, u.unsqueeze(-1))).squeeze(-1)).sum(-1)
+            force = missed / compliance.clamp(min=1e-12)
+            self.force_scale.copy_(force.pow(2).mean().sqrt().clamp(min=1e-6))
+        return self
+
+    def structure_stats(self) -> dict[str, Tensor] | None:
+        """What a structured model's forward pass reads (``pgnn.modules.structure``); None without a prior."""
+        if not self.prior:
+            return None
+        return {"y_mean": self.y_mean, "y_std": self.y_std, "r_scale": self.r_scale, "force_scale": self.force_scale}
+
     def normalise_x(self, x: Tensor) -> Tensor:
-        """Physical inputs (B, in_dim) -> standardised."""
-        return (x - self.x_mean) / self.x_std
+        """Physical inputs (B, in_dim) -> standardised (a structured model's unvaried columns: 0, as in training)."""
+        standardised = (x - self.x_mean) / self.x_std
+        if self.prior:
+            return torch.where(self.x_varied, standardised, torch.zeros_like(standardised))
+        return standardised
 
     def normalise_y(self, y: Tensor) -> Tensor:
         """Physical targets (B, out_dim) -> standardised."""

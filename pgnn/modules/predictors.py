@@ -15,14 +15,20 @@ from pgnn.modules.baselines import baseline_predictor
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.sim import Scene
 from pgnn.sim.harness import Predict
+from pgnn.sim.prior import rigid_body_prior
 
 
 def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
     """``DynamicsModule.predict`` on numpy float64 arrays, in ``scene`` (the env the model is used in).
 
-    The contact geometry goes to the models that read it (projected and structured ones).
+    The contact geometry goes to the models that read it (projected and structured ones); a
+    structured model's prior is evaluated at the given states in ``scene`` (``rigid_body_prior``,
+    with the model's ``prior``): NaN rows where a state is not finite.
     """
     projected = network.projection is not None
+    prior = None
+    if network.structure is not None:
+        prior = rigid_body_prior(scene, error=network.prior["error"], seed=network.prior["seed"])
 
     def predict(
         q: np.ndarray,
@@ -37,6 +43,10 @@ def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
     ) -> np.ndarray:
         inputs = [_tensor(a) for a in (q, qd, tau, u, phi)]
         contact = {"jc": _tensor(jc), "minv_a": _tensor(minv_a), "jdot_qd": _tensor(jdot_qd)} if projected else {}
+        if prior is not None:
+            minv, h = prior.terms(q, qd)
+            prior_qdd = np.einsum("bij,bj->bi", minv, tau + h)
+            contact.update(prior_qdd=_tensor(prior_qdd), minv_jct=_tensor(np.matmul(minv, np.swapaxes(jc, 1, 2))))
         return network.predict(*inputs, **contact).double().numpy()
 
     return predict
@@ -46,9 +56,10 @@ def _tensor(a: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
 
 
-def baseline_predict(name: str, datamodule, *, env: str) -> Predict:
-    """``baseline_predictor`` as a ``Predict``: a baseline reads none of the contact geometry."""
-    baseline = baseline_predictor(name, datamodule, env=env)
+def baseline_predict(name: str, datamodule, *, env: str, prior: dict | None = None) -> Predict:
+    """``baseline_predictor`` as a ``Predict`` (``prior``: rigid_body's ``model.prior``); a baseline reads none
+    of the contact geometry."""
+    baseline = baseline_predictor(name, datamodule, env=env, prior=prior)
 
     def predict(
         q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact: np.ndarray

@@ -61,7 +61,7 @@ class StackedMLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """``x: (K, B, in)`` (or ``(B, in)``, given to every member) -> ``(K, B, out)``."""
         h = x.expand(self.k, *x.shape) if x.ndim == 2 else x
-        return stacked_forward(list(self.parameters()), h)
+        return stacked_forward(list(self.parameters())[: 2 * self.n_layers], h)  # not a structure's own ones
 
     @torch.no_grad()
     def member_state_dict(self, k: int) -> dict[str, Tensor]:

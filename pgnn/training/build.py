@@ -50,7 +50,14 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
         train_trajectories=cfg.data.get("train_trajectories"),
         shuffle_seeds=[cfg.seed if cfg.seed is not None else 0],
         steps_per_block=cfg.data.steps_per_block,
+        prior=model_prior(cfg) if OmegaConf.select(cfg, "model.structure") else None,
     )
+
+
+def model_prior(cfg: DictConfig) -> dict | None:
+    """The model's rigid-body prior, ``{"error": ε, "seed": s}`` (``model.prior``); None for a model without one."""
+    prior = OmegaConf.select(cfg, "model.prior")
+    return None if prior is None else {"error": float(prior.error), "seed": int(prior.seed)}
 
 
 def build(cfg: DictConfig) -> tuple[MemberGroup, ContactDataModule]:
@@ -92,6 +99,8 @@ def build_module(cfgs: list[DictConfig], datamodule: ContactDataModule) -> Membe
         batch_size=cfg.data.batch_size,
         compile_step=OmegaConf.select(cfg, "trainer.compile", default=True),
         dataset_hashes={env: datamodule.hashes[env] for env in cfg.scenario.train},
+        structure=OmegaConf.select(cfg, "model.structure"),
+        prior=model_prior(cfg) if OmegaConf.select(cfg, "model.structure") else None,
     )
     module.normaliser.load_state_dict(datamodule.normaliser.state_dict())
     datamodule.shuffle_seeds = [spec.draw_seed for spec in module.specs]

@@ -24,6 +24,7 @@ from pgnn.errors import ConfigError
 from pgnn.modules import losses
 from pgnn.modules.baselines import BASELINES
 from pgnn.modules.member_settings import ADAM_FIXED, PROJECTIONS, AdamSettings
+from pgnn.modules.structure import NET_OUTPUTS, STRUCTURES
 
 _MONITORED = ("val/mse", "val/l_imp", "val/violation_rate")
 
@@ -69,7 +70,25 @@ def check_config(cfg: DictConfig) -> None:
     if not isinstance(OmegaConf.select(cfg, "trainer.compile", default=True), bool):
         raise ConfigError(f"trainer.compile = {cfg.trainer.compile!r} is invalid: true or false")
     _check_callbacks(cfg)
+    _check_prior(cfg)
     adam_settings(cfg)  # model.optimizer: what torch.optim.Adam refuses
+
+
+def _check_prior(cfg: DictConfig) -> None:
+    """``model.structure`` and ``model.prior`` (error in [0, 1), an integer seed)."""
+    structure = OmegaConf.select(cfg, "model.structure")
+    if structure is not None and structure not in STRUCTURES:
+        raise ConfigError(f"model.structure = {structure!r} is invalid: allowed {list(STRUCTURES)} or null")
+    if structure is not None and OmegaConf.select(cfg, "model.prior") is None:
+        raise ConfigError(
+            f"model.structure = {structure} needs model.prior (error, seed): see conf/model/residual.yaml"
+        )
+    if OmegaConf.select(cfg, "model.prior") is None:
+        return
+    error = OmegaConf.select(cfg, "model.prior.error")
+    if isinstance(error, bool) or not isinstance(error, (int, float)) or not 0 <= error < 1:
+        raise ConfigError(f"model.prior.error = {error!r} is invalid: a relative error in [0, 1)")
+    _int_at_least(cfg, "model.prior.seed", 0)
 
 
 def _check_callbacks(cfg: DictConfig) -> None:
@@ -197,6 +216,8 @@ def check_net_fits_data(cfg: DictConfig, datamodule: ContactDataModule) -> None:
     """``model.net``'s input and output sizes against the loaded data's (after ``datamodule.setup``)."""
     in_dim = datamodule.parts["train"]["x"].shape[1]
     out_dim = datamodule.parts["train"]["y"].shape[1]
+    structure = OmegaConf.select(cfg, "model.structure")
+    out_dim = NET_OUTPUTS.get(structure) or out_dim  # a contact-force network outputs the force, not q̈
     if (cfg.model.net.in_dim, cfg.model.net.out_dim) != (in_dim, out_dim):
         raise ConfigError(
             f"model.net.in_dim/out_dim = {cfg.model.net.in_dim}/{cfg.model.net.out_dim} is invalid: "

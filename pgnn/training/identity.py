@@ -38,6 +38,25 @@ _HASHED_TARGETS = {
 }
 
 
+# Settings added after the first edition's study, at the value that reproduces it exactly: left out of the
+# hash there (as config_hash leaves excitation none out of a dataset's), so the first edition's runs keep
+# their hashes and its sweeps stay finished instead of all training again.
+_NO_EXCITATION = {"name": "none"}
+_EXACT_PRIOR = {"error": 0.0, "seed": 0}
+
+
+def _without_neutral_settings(resolved: dict) -> None:
+    """Drop ``excitation: none`` (top level and every env) and rigid_body's exact ``model.prior``, in place."""
+    if resolved.get("excitation") == _NO_EXCITATION:
+        del resolved["excitation"]
+    for env in (resolved.get("scenario", {}).get("envs") or {}).values():
+        if isinstance(env, dict) and env.get("excitation") == _NO_EXCITATION:
+            del env["excitation"]
+    model = resolved.get("model", {})
+    if model.get("baseline") == "rigid_body" and model.get("prior") == _EXACT_PRIOR:
+        del model["prior"]
+
+
 def run_config_hash(cfg: DictConfig) -> str:
     """Hash of everything that determines a run's result (not where it writes, nor how data is generated)."""
     resolved = {
@@ -45,6 +64,7 @@ def run_config_hash(cfg: DictConfig) -> str:
         for key in cfg
         if key not in _NOT_RESULT_SETTINGS
     }
+    _without_neutral_settings(resolved)
     schedule = resolved.get("lambda_schedule")
     if isinstance(schedule, dict) and schedule.get("_target_") in _HASHED_TARGETS:
         resolved["lambda_schedule"] = {**schedule, "_target_": _HASHED_TARGETS[schedule["_target_"]]}

@@ -1,0 +1,171 @@
+"""The physics-structured models (model=residual, model=contact_force): what their structure guarantees,
+checked against MuJoCo's own dynamics and against the definitions, and that they train as members.
+
+- the contact force: f_n ≥ 0 and |f_t| ≤ μ f_n for any network output, so the force never pulls the
+  tip into the plane; its frictionless part accelerates the tip out of the plane (MuJoCo's M⁻¹);
+- a residual model whose network outputs zero is the rigid-body prior, MuJoCo's contact-free q̈;
+- a contact-force model in free motion (φ = 0) is the prior alone, whatever its weights;
+- a structured member of a stacked group trains as it trains alone, and its checkpoint predicts
+  what the group predicted.
+"""
+
+from __future__ import annotations
+
+import lightning.pytorch as L
+import mujoco
+import numpy as np
+import pytest
+import torch
+from helpers.configs import TINY_ENV, compose_train
+
+from pgnn import export
+from pgnn.errors import ConfigError
+from pgnn.modules.baselines import physical_inputs
+from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.predictors import network_predictor
+from pgnn.modules.structure import contact_force, structured_qdd, tangent_basis
+from pgnn.sim import build_scene, rigid_body_qdd
+from pgnn.training import build
+from pgnn.training.build import build_module
+
+ENV = "flat_horizontal"
+
+
+def _cfg(data_dir, *overrides):
+    return compose_train(f"paths.data_dir={data_dir}", *TINY_ENV, "trainer.compile=false", *overrides)
+
+
+def _trainer(tmp_path, **kwargs) -> L.Trainer:
+    kwargs = {"max_epochs": 1, "default_root_dir": tmp_path, "enable_progress_bar": False, **kwargs}
+    return L.Trainer(accelerator="cpu", deterministic=True, enable_model_summary=False, logger=False, **kwargs)
+
+
+def _normals(n: int, seed: int) -> torch.Tensor:
+    u = torch.randn(n, 3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    return u / u.norm(dim=1, keepdim=True)
+
+
+def test_the_contact_force_only_pushes_and_stays_in_its_friction_cone():
+    gen = torch.Generator().manual_seed(0)
+    out = 10 * torch.randn(4000, 3, generator=gen, dtype=torch.float64)  # far outside a trained range too
+    u = _normals(4000, 1)
+    for mu_raw in (-3.0, 0.0, 2.0):
+        force = contact_force(out, torch.tensor([[mu_raw]], dtype=torch.float64), u, torch.tensor(7.0))
+        normal = (force * u).sum(1)
+        tangential = (force - normal[:, None] * u).norm(dim=1)
+        mu = np.log1p(np.exp(mu_raw))  # softplus, by hand
+        assert bool((normal >= 0).all())
+        assert bool((tangential <= mu * normal * (1 + 1e-12) + 1e-12).all())
+    t1, t2 = tangent_basis(u)
+    basis = torch.stack([t1, t2, u], dim=1)  # orthonormal rows
+    torch.testing.assert_close(basis @ basis.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(4000, 3, 3))
+
+
+def test_the_frictionless_contact_term_accelerates_the_tip_out_of_the_plane(data_dir):
+    """uᵀ J_c M⁻¹ J_cᵀ u f_n ≥ 0 with MuJoCo's M at recorded contact states: the prior plus the contact term
+    never moves the tip further into the plane than the prior alone."""
+    _, datamodule = build(_cfg(data_dir, "model=contact_force"))
+    test = datamodule.parts["test"]
+    raw = physical_inputs(datamodule, part="test")
+    scene = build_scene(datamodule.envs[ENV])
+    data, mass = mujoco.MjData(scene.model), np.empty((7, 7))
+    rows = np.flatnonzero(test["phi"].numpy() > 0.5)[:20]
+    minv_jct = []
+    for r in rows:
+        data.qpos[:] = raw["q"][r]
+        mujoco.mj_forward(scene.model, data)
+        mujoco.mj_fullM(scene.model, data, mass)
+        minv_jct.append(np.linalg.solve(mass, test["jc"][r].double().numpy().T))
+    batch = {
+        "prior_qdd": torch.zeros(len(rows), 7, dtype=torch.float64),
+        "minv_jct": torch.from_numpy(np.stack(minv_jct)),
+        "u": test["u"][rows].double(),
+        "phi": torch.ones(len(rows), dtype=torch.float64),
+    }
+    out = torch.zeros(len(rows), 3, dtype=torch.float64)
+    out[:, 0] = torch.linspace(-5, 5, len(rows), dtype=torch.float64)  # any normal output, no tangential one
+    stats = {"force_scale": torch.tensor(3.0, dtype=torch.float64)}
+    qdd = structured_qdd("contact_force", out, [torch.zeros(1, 1, dtype=torch.float64)], batch, stats)
+    s = (batch["u"] * torch.einsum("bij,bj->bi", test["jc"][rows].double(), qdd)).sum(1)
+    assert bool((s > 0).all())
+
+
+def _zero_last_layer(module) -> None:
+    last = module.net.n_layers - 1
+    with torch.no_grad():
+        getattr(module.net, f"weight{last}").zero_()
+        getattr(module.net, f"bias{last}").zero_()
+
+
+@pytest.mark.parametrize("error", [0.0, 0.2])
+def test_a_residual_model_with_a_zero_network_is_its_prior(data_dir, error):
+    module, datamodule = build(_cfg(data_dir, "model=residual", f"model.prior.error={error}"))
+    _zero_last_layer(module)
+    network = DynamicsModule.from_group(module, 0)
+    raw = physical_inputs(datamodule, part="test")
+    test = datamodule.parts["test"]
+    contact = {k: test[k].double().numpy() for k in ("jc", "minv_a", "jdot_qd")}
+    scene = build_scene(datamodule.envs[ENV])
+    qdd = network_predictor(network, scene)(**raw, u=test["u"].double().numpy(), phi=test["phi"].numpy(), **contact)
+    if error == 0.0:  # MuJoCo's own contact-free dynamics
+        np.testing.assert_allclose(qdd, rigid_body_qdd(scene, **raw), rtol=1e-4, atol=1e-4)
+    else:  # a perturbed robot's: not MuJoCo's, by the prior's error
+        assert not np.allclose(qdd, rigid_body_qdd(scene, **raw), rtol=1e-3, atol=1e-3)
+
+
+def test_a_contact_force_model_in_free_motion_is_its_prior(data_dir):
+    module, datamodule = build(_cfg(data_dir, "model=contact_force", "seed=3"))
+    network = DynamicsModule.from_group(module, 0)  # untrained, random weights
+    raw = physical_inputs(datamodule, part="test")
+    test = datamodule.parts["test"]
+    n = len(raw["q"])
+    free = {"u": np.zeros((n, 3)), "phi": np.zeros(n), "jc": test["jc"].double().numpy()}
+    scene = build_scene(datamodule.envs[ENV])
+    qdd = network_predictor(network, scene)(**raw, **free, minv_a=np.zeros((n, 7)), jdot_qd=np.zeros((n, 3)))
+    np.testing.assert_allclose(qdd, rigid_body_qdd(scene, **raw), rtol=1e-4, atol=1e-4)
+    in_contact = {"u": test["u"].double().numpy(), "phi": test["phi"].numpy(), "jc": free["jc"]}
+    pushed = network_predictor(network, scene)(**raw, **in_contact, minv_a=np.zeros((n, 7)), jdot_qd=np.zeros((n, 3)))
+    assert not np.allclose(pushed, qdd)  # in contact, the same weights add a force
+
+
+@pytest.mark.parametrize("model", ["residual", "contact_force"])
+def test_a_structured_member_trains_in_a_group_as_alone_and_its_checkpoint_predicts_as_the_group(
+    tmp_path, data_dir, model
+):
+    alone_cfg = _cfg(data_dir, f"model={model}", "seed=1", "model.use_penalty=true")
+    alone, datamodule = build(alone_cfg)
+    trainer = _trainer(tmp_path / "alone", max_steps=25, limit_val_batches=0)
+    trainer.fit(alone, datamodule=datamodule)
+    trainer.save_checkpoint(tmp_path / "alone.ckpt")
+    cfgs = [_cfg(data_dir, f"model={model}", f"seed={s}", "model.use_penalty=true") for s in (0, 1)]
+    group = build_module(cfgs, datamodule)
+    _trainer(tmp_path / "group", max_steps=25, limit_val_batches=0).fit(group, datamodule=datamodule)
+    for name, value in alone.net.named_parameters():
+        torch.testing.assert_close(getattr(group.net, name)[1], value[0], rtol=1e-5, atol=1e-6)
+    if model == "contact_force":
+        assert float(alone.net.mu_raw.abs().max()) > 0  # μ is learned: it moved from its start, 0
+
+    trainer.test(alone, datamodule=datamodule, verbose=False)
+    network = DynamicsModule.load(str(tmp_path / "alone.ckpt"))
+    test = datamodule.parts["test"]
+    raw = physical_inputs(datamodule, part="test")
+    contact = {k: test[k].double().numpy() for k in ("jc", "minv_a", "jdot_qd")}
+    scene = build_scene(datamodule.envs[ENV])
+    qdd = network_predictor(network, scene)(**raw, u=test["u"].double().numpy(), phi=test["phi"].numpy(), **contact)
+    np.testing.assert_allclose(qdd, alone.test_outputs[0]["qdd_pred"].double().numpy(), rtol=1e-4, atol=1e-4)
+    with pytest.raises(ConfigError, match="rigid-body prior"):  # the exported interface has no prior's terms
+        export.export(tmp_path / "alone.ckpt", fmt="torchscript")
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("model.prior.error=1.5", "model.prior.error = 1.5 is invalid"),
+        ("model.prior.error=-0.1", "model.prior.error = -0.1 is invalid"),
+        ("model.structure=spring", "model.structure = 'spring' is invalid"),
+    ],
+)
+def test_a_bad_structure_or_prior_is_refused_before_any_data(tmp_path, override, message):
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        build(_cfg(tmp_path / "no_data", "model=residual", override))
+    assert not (tmp_path / "no_data").exists()
