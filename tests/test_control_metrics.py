@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from helpers.configs import compose_train
+from omegaconf import OmegaConf
 
 import pgnn.sim.authority as authority
 from pgnn.data.datamodule import ContactDataModule
@@ -243,3 +244,17 @@ def test_test_authority_scores_every_env_and_the_whole_test_set(dm):
     q = physical_inputs(dm, part="test")["q"][free]
     scene = build_scene(dm.envs["incline_horizontal"])  # the only test env
     np.testing.assert_allclose(control.j_tip[free].numpy(), authority.tip_jacobians(scene, q))
+
+
+def test_a_runs_results_hold_the_control_metrics_and_what_the_run_is(tmp_path, data_dir):
+    from helpers.configs import run
+
+    results, _ = run(tmp_path, data_dir, "model=rigid_body")  # a baseline: no training, the same wiring
+    keys = ("nmse_pooled", "tip_acc_rms", "tip_acc_normal_rms", "tau_jacobian_error", "off_path_nmse")
+    for metrics in (results["test"], *results["test"]["per_env"].values()):
+        assert all(math.isfinite(metrics[k]) for k in keys), metrics
+    assert results["excitation"] == "none"  # the default: no torque dither in the data
+    assert results["prior_error"] == compose_train("model=rigid_body").model.prior.error  # its prior's ε (0)
+    assert OmegaConf.select(compose_train("model=ffnn"), "model.prior.error") is None  # no prior: null in results
+    # rigid_body on the flat plane (always in contact) misses exactly the contact force: ~5 % of M⁻¹ (above)
+    assert 0.01 < results["test"]["tau_jacobian_error"] < 0.1
