@@ -20,7 +20,7 @@ from helpers.configs import TINY_ENV, compose_train
 
 from pgnn import export
 from pgnn.errors import ConfigError
-from pgnn.modules.baselines import physical_inputs
+from pgnn.modules.baselines import physical_inputs, predict_baseline
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.predictors import network_predictor
 from pgnn.modules.structure import contact_force, structured_qdd, tangent_basis
@@ -169,3 +169,32 @@ def test_a_bad_structure_or_prior_is_refused_before_any_data(tmp_path, override,
     with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
         build(_cfg(tmp_path / "no_data", "model=residual", override))
     assert not (tmp_path / "no_data").exists()
+
+
+def test_a_wrong_prior_makes_rigid_body_wrong_by_its_error_and_zero_is_mujocos(data_dir):
+    _, datamodule = build(_cfg(data_dir, "model=residual"))
+    raw = physical_inputs(datamodule, part="test")
+    scene = build_scene(datamodule.envs[ENV])
+    exact = predict_baseline("rigid_body", datamodule, prior={"error": 0.0, "seed": 4}).numpy()
+    assert np.array_equal(exact, rigid_body_qdd(scene, **raw))  # ε = 0: MuJoCo's model exactly, whatever the seed
+    wrong = predict_baseline("rigid_body", datamodule, prior={"error": 0.3, "seed": 4}).numpy()
+    relative = np.linalg.norm(wrong - exact) / np.linalg.norm(exact)
+    assert 1e-3 < relative < 1.0
+
+
+def test_a_residual_model_holds_the_inputs_its_flat_data_never_varied(data_dir):
+    """On the flat plane φ = 1 and u = (0, 0, 1) on every training sample: a lift-off (φ = 0, u = 0) reaches the
+    network as the training value, not through first-layer weights that never had a gradient."""
+    module, datamodule = build(_cfg(data_dir, "model=residual", "seed=2"))
+    network = DynamicsModule.from_group(module, 0)
+    raw = physical_inputs(datamodule, part="test")
+    test = datamodule.parts["test"]
+    n = len(raw["q"])
+    scene = build_scene(datamodule.envs[ENV])
+    rest = {"jc": test["jc"].double().numpy(), "minv_a": np.zeros((n, 7)), "jdot_qd": np.zeros((n, 3))}
+    predict = network_predictor(network, scene)
+    in_contact = predict(**raw, u=test["u"].double().numpy(), phi=test["phi"].numpy(), **rest)
+    lifted = predict(**raw, u=np.zeros((n, 3)), phi=np.zeros(n), **rest)
+    assert bool((test["phi"] == 1).all())
+    np.testing.assert_array_equal(lifted, in_contact)
+    assert not np.allclose(in_contact, rigid_body_qdd(scene, **raw), atol=1e-3)  # the network does add a residual

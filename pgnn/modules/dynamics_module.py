@@ -165,7 +165,7 @@ class DynamicsModule(nn.Module):
         q, qd, tau, u, phi, prior_qdd, minv_jct = (
             t.to(device=device, dtype=dtype) for t in (q, qd, tau, u, phi, prior_qdd, minv_jct)
         )
-        x = norm.normalise_x(torch.cat([q, qd, tau, u, phi.unsqueeze(1)], dim=1))
+        x = norm.hold_unvaried(norm.normalise_x(torch.cat([q, qd, tau, u, phi.unsqueeze(1)], dim=1)))
         extra = [getattr(self, name) for name in EXTRA_PARAMETERS[self.structure]]
         batch = {"prior_qdd": prior_qdd, "minv_jct": minv_jct, "u": u, "phi": phi}
         return structured_qdd(self.structure, self.net(x), extra, batch, norm.structure_stats())

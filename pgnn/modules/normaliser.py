@@ -82,11 +82,12 @@ class Normaliser(nn.Module):
         return {"y_mean": self.y_mean, "y_std": self.y_std, "r_scale": self.r_scale, "force_scale": self.force_scale}
 
     def normalise_x(self, x: Tensor) -> Tensor:
-        """Physical inputs (B, in_dim) -> standardised (a structured model's unvaried columns: 0, as in training)."""
-        standardised = (x - self.x_mean) / self.x_std
-        if self.prior:
-            return torch.where(self.x_varied, standardised, torch.zeros_like(standardised))
-        return standardised
+        """Physical inputs (B, in_dim) -> standardised."""
+        return (x - self.x_mean) / self.x_std
+
+    def hold_unvaried(self, x: Tensor) -> Tensor:
+        """Standardised inputs with a structured model's never-varied columns at 0, their training value."""
+        return torch.where(self.x_varied, x, torch.zeros_like(x))
 
     def normalise_y(self, y: Tensor) -> Tensor:
         """Physical targets (B, out_dim) -> standardised."""

@@ -23,7 +23,14 @@ from pgnn.modules.checkpoint import merge_member_checkpoints, read_checkpoint, w
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.predictors import baseline_predict, network_predictor
-from pgnn.training.build import build_callbacks, build_datamodule, build_loggers, build_module, build_trainer
+from pgnn.training.build import (
+    build_callbacks,
+    build_datamodule,
+    build_loggers,
+    build_module,
+    build_trainer,
+    model_prior,
+)
 from pgnn.training.checks import build_schedule, check_config, check_net_fits_data
 from pgnn.training.control import ControlTruth
 from pgnn.training.identity import member_group_key, run_config_hash
@@ -152,10 +159,10 @@ def _train_pending(
 
 def _test_baseline(m: Member, datamodule: ContactDataModule, authority: ControlTruth, t_start: float) -> dict:
     """Fit and test a baseline model (``model.baseline``: constant, linear, rigid_body): nothing is trained."""
-    name = m.cfg.model.baseline
+    name, prior = m.cfg.model.baseline, model_prior(m.cfg)  # rigid_body's may be wrong (model.prior.error)
     scores = authority.score(
-        baseline_test_outputs(name, datamodule),
-        lambda env, scene: baseline_predict(name, datamodule, env=env),
+        baseline_test_outputs(name, datamodule, prior=prior),
+        lambda env, scene: baseline_predict(name, datamodule, env=env, prior=prior),
         second_order=False,  # as fit_and_test_baseline scores a baseline
     )
     test = with_env_names(scores, datamodule.env_names)
