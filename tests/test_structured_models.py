@@ -11,20 +11,24 @@ checked against MuJoCo's own dynamics and against the definitions, and that they
 
 from __future__ import annotations
 
+import copy
+
 import lightning.pytorch as L
 import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers.configs import TINY_ENV, compose_train
+from helpers.configs import TINY_ENV, compose_train, make_cfg
+from omegaconf import OmegaConf, open_dict
 
-from pgnn import export
+from pgnn import export, rollouts, training
 from pgnn.errors import ConfigError
 from pgnn.modules.baselines import physical_inputs, predict_baseline
 from pgnn.modules.dynamics_module import DynamicsModule
-from pgnn.modules.predictors import network_predictor
+from pgnn.modules.predictors import baseline_predict, network_predictor
 from pgnn.modules.structure import contact_force, structured_qdd, tangent_basis
 from pgnn.sim import build_scene, rigid_body_qdd
+from pgnn.sim.evaluation import evaluate_model
 from pgnn.training import build
 from pgnn.training.build import build_module
 
@@ -198,3 +202,33 @@ def test_a_residual_model_holds_the_inputs_its_flat_data_never_varied(data_dir):
     assert bool((test["phi"] == 1).all())
     np.testing.assert_array_equal(lifted, in_contact)
     assert not np.allclose(in_contact, rigid_body_qdd(scene, **raw), atol=1e-3)  # the network does add a residual
+
+
+def test_a_contact_force_model_without_force_rolls_out_as_rigid_body_and_the_command_rolls_it_out(tmp_path, data_dir):
+    """In the closed loop a contact-force model whose force is zero (normal output far below softplus's knee)
+    is its prior: it tracks as the rigid_body baseline (MuJoCo's contact-free dynamics) does, to float32."""
+    cfg = make_cfg(tmp_path / "run", data_dir, "model=contact_force", "trainer.compile=false", "trainer.max_epochs=1")
+    results, _ = training.train(cfg)
+    task = copy.deepcopy(cfg)
+    with open_dict(task):
+        del task["hydra"]
+    (tmp_path / "run" / ".hydra").mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(task, tmp_path / "run" / ".hydra" / "config.yaml")
+    written = rollouts.evaluate_run(tmp_path / "run", trajectories=1)
+    assert written["model"] == "contact_force" and written["n_trajectories"] == 1
+
+    network = DynamicsModule.load(results["checkpoint"])
+    last = network.net.layers[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([-60.0, 0.0, 0.0]))  # f_n = F softplus(-60) ~ 1e-26 F: no force
+    datamodule = training.build_datamodule(cfg)
+    datamodule.setup("fit")
+    scene = build_scene(datamodule.envs[ENV])
+    first = [int(datamodule.splits[ENV].test[0])]
+    common = {"env_cfg": datamodule.envs[ENV], "arrays": datamodule.datasets[ENV].arrays, "trajectories": first}
+    without_force = evaluate_model(predict=network_predictor(network, scene), **common)
+    rigid = evaluate_model(predict=baseline_predict("rigid_body", datamodule, env=ENV), **common)
+    a, b = without_force["trajectories"][0], rigid["trajectories"][0]
+    assert not a["diverged"] and not b["diverged"]
+    assert a["tracking_rms_mm"] == pytest.approx(b["tracking_rms_mm"], rel=1e-3, abs=1e-3)

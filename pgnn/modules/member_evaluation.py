@@ -16,6 +16,7 @@ from torch import Tensor
 from pgnn.modules import losses
 from pgnn.modules.member_step import predictions, project
 from pgnn.modules.scoring import score_test_outputs, validation_metrics
+from pgnn.modules.structure import residual_weights
 
 
 class MemberEvaluation:
@@ -38,6 +39,8 @@ class MemberEvaluation:
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch
         err = (pred - batch["y"]) ** 2
+        if self.structure is not None:  # what it trains on: the residual it leaves, scaled per joint
+            err = err * residual_weights(self.normaliser.structure_stats()) ** 2
         self._sums.add("val/sq", err.sum(dim=(1, 2)))
         self._sums.add("val/count", torch.full((), float(err[0].numel()), device=err.device))
         phi = batch["phi"].expand(pred.shape[0], -1)

@@ -87,12 +87,12 @@ def loss_terms(
             ``second_order``, ``projected``, ``euclidean`` (bool).
         y_mean, y_std: (n,) the targets' standardisation; L_IMP is computed on de-standardised q̈.
         variants: Which variants any member uses (the others are not computed).
-        stats: A structured group's statistics (``Normaliser.structure_stats``): a residual model's
-            MSE is that of its scaled residual (``residual_weights``).
+        stats: A structured group's statistics (``Normaliser.structure_stats``): a structured model's
+            MSE is that of the residual it leaves, scaled per joint (``residual_weights``).
     """
     if variants.projection:
         pred = project(pred, batch, members, y_mean, y_std)
-    if variants.structure == "residual":
+    if variants.structure is not None:  # trained on what the prior misses, scaled per joint by its RMS
         weights = residual_weights(stats)
         mse = losses.mse(pred * weights, batch["y"] * weights)
     else:

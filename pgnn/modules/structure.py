@@ -15,7 +15,8 @@
   ``|f_t| < μ f_n``: inside the friction cone. ``μ = softplus(μ_raw)`` is one learned parameter
   per member. ``T`` is an orthonormal tangent basis of the plane (``tangent_basis``) and ``F`` the
   training data's RMS normal contact force (``force_scale``, N), so ``o`` is of order one. In
-  free motion (φ = 0) the model is the prior alone, whatever the network's weights.
+  free motion (φ = 0) the model is the prior alone, whatever the network's weights. Trained, as the
+  residual model, on the residual it leaves scaled per joint by ``r_scale`` (``residual_weights``).
 
 Both return standardised q̈ predictions, so the MSE, the paper's penalty (available on each), the
 projection, validation and the test metrics see them as they see an FFNN's.
