@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers.configs import TINY_ENV, compose_train, run
+from helpers.configs import TINY_ENV, compose_train, flat_to_incline_datamodule, run
 
 import pgnn.modules.baselines as baselines
 from pgnn.data.datamodule import ContactDataModule
@@ -12,23 +12,10 @@ from pgnn.errors import ConfigError
 from pgnn.modules.scoring import score_predictions, score_test_outputs
 from pgnn.sim import build_scene, rigid_body_qdd
 
-# Train on the flat plane (always in contact), test on the 45 degree plane (mostly free motion):
-# 10 one-second trajectories per env, as helpers.configs.TINY_ENV's flat env.
-TINY = [
-    f"scenario.envs.{env}.{k}"
-    for env in ("flat_horizontal", "incline_horizontal")
-    for k in ("n_trajectories=10", "period_s=1")
-]
-
 
 @pytest.fixture(scope="module")
 def dm(data_dir) -> ContactDataModule:
-    cfg = compose_train("scenario=flat_to_incline", f"paths.data_dir={data_dir}", *TINY)
-    module = ContactDataModule(
-        envs=cfg.scenario.envs, train=list(cfg.scenario.train), test=list(cfg.scenario.test), data_dir=data_dir
-    )
-    module.setup("fit")
-    return module
+    return flat_to_incline_datamodule(data_dir)  # trained on the flat plane, tested on the 45° one
 
 
 def _raw(dm: ContactDataModule, env: str, part: str) -> dict[str, np.ndarray]:

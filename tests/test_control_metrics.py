@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers.configs import compose_train
+from helpers.configs import compose_train, flat_to_incline_datamodule
 from omegaconf import OmegaConf
 
 import pgnn.sim.authority as authority
@@ -18,24 +18,12 @@ from pgnn.sim import build_scene, mujoco_predictor
 from pgnn.sim.harness import _kinematics, _Stepping
 from pgnn.training.control import ControlTruth
 
-# As tests/test_baselines.py (the same datasets): trained on the flat plane (always in contact),
-# tested on the 45 degree plane (mostly free motion); 10 one-second trajectories per env.
-TINY = [
-    f"scenario.envs.{env}.{k}"
-    for env in ("flat_horizontal", "incline_horizontal")
-    for k in ("n_trajectories=10", "period_s=1")
-]
 STATES = 16  # per env: the metrics' subsample, small to keep the tests fast
 
 
 @pytest.fixture(scope="module")
 def dm(data_dir) -> ContactDataModule:
-    cfg = compose_train("scenario=flat_to_incline", f"paths.data_dir={data_dir}", *TINY)
-    module = ContactDataModule(
-        envs=cfg.scenario.envs, train=list(cfg.scenario.train), test=list(cfg.scenario.test), data_dir=data_dir
-    )
-    module.setup("fit")
-    return module
+    return flat_to_incline_datamodule(data_dir)  # trained on the flat plane, tested on the 45° one
 
 
 def _authority(dm, env: str, rows: np.ndarray) -> authority.Authority:

@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from pgnn.sim.contact import ContactScratch, contact_buffers, record_contact
-from pgnn.sim.harness import Predict
+from pgnn.sim.harness import Predict, mujoco_qacc
 from pgnn.sim.scene import Scene
 
 TAU_STEP = 1e-2  # N m: central-difference step on each joint torque (both Jacobians; see docs/training.md)
@@ -59,13 +59,7 @@ def authority_model(scene: Scene) -> mujoco.MjModel:
 
 def forward_qacc(model: mujoco.MjModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """``qacc`` of ``mj_forward`` at each (q, q̇, ctrl = τ): (B, nv) each -> (B, nv) rad/s²."""
-    data = mujoco.MjData(model)
-    out = np.empty((len(q), model.nv))
-    for b in range(len(q)):
-        data.qpos[:], data.qvel[:], data.ctrl[:] = q[b], qd[b], tau[b]
-        mujoco.mj_forward(model, data)
-        out[b] = data.qacc
-    return out
+    return mujoco_qacc(model, mujoco.MjData(model), q, qd, tau)
 
 
 def _torque_steps(tau: np.ndarray, step: float) -> np.ndarray:

@@ -95,14 +95,19 @@ def mujoco_predictor(scene: Scene) -> Predict:
     def predict(
         q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray, phi: np.ndarray, **contact: np.ndarray
     ) -> np.ndarray:
-        out = np.empty((len(q), model.nv))
-        for b in range(len(q)):
-            data.qpos[:], data.qvel[:], data.ctrl[:] = q[b], qd[b], tau[b]
-            mujoco.mj_forward(model, data)
-            out[b] = data.qacc
-        return out
+        return mujoco_qacc(model, data, q, qd, tau)
 
     return predict
+
+
+def mujoco_qacc(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, qd: np.ndarray, tau: np.ndarray):
+    """``qacc`` of ``mj_forward`` in ``data`` at each (q, q̇, ctrl = τ): (B, nv) each -> (B, nv) rad/s²."""
+    out = np.empty((len(q), model.nv))
+    for b in range(len(q)):
+        data.qpos[:], data.qvel[:], data.ctrl[:] = q[b], qd[b], tau[b]
+        mujoco.mj_forward(model, data)
+        out[b] = data.qacc
+    return out
 
 
 def closed_loop(

@@ -42,3 +42,24 @@ def run(out: pathlib.Path, data_dir: pathlib.Path, *overrides: str) -> tuple[dic
     from pgnn import training  # here: modules that only compose configs need no training code
 
     return training.train(make_cfg(out, data_dir, *overrides))
+
+
+# Two small planes (10 one-second trajectories each): trained on the flat plane (always in contact),
+# tested on the 45 degree plane (mostly free motion): tests/test_baselines.py, tests/test_control_metrics.py
+TINY_TWO_PLANES = [
+    f"scenario.envs.{env}.{k}"
+    for env in ("flat_horizontal", "incline_horizontal")
+    for k in ("n_trajectories=10", "period_s=1")
+]
+
+
+def flat_to_incline_datamodule(data_dir: pathlib.Path):
+    """The set-up data module of ``scenario=flat_to_incline`` on ``TINY_TWO_PLANES``."""
+    from pgnn.data.datamodule import ContactDataModule
+
+    cfg = compose_train("scenario=flat_to_incline", f"paths.data_dir={data_dir}", *TINY_TWO_PLANES)
+    module = ContactDataModule(
+        envs=cfg.scenario.envs, train=list(cfg.scenario.train), test=list(cfg.scenario.test), data_dir=data_dir
+    )
+    module.setup("fit")
+    return module
