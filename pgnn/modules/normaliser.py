@@ -16,7 +16,7 @@ class Normaliser(nn.Module):
         in_dim: Input width.
         out_dim: Target width.
         prior: Also hold the statistics of a structured model (``pgnn.modules.structure``): the
-            training residuals' RMS ``r_scale`` (q̈ − q̈_prior, per joint) and the RMS normal contact
+            training residuals' mean ``r_mean`` and std ``r_std`` (q̈ − q̈_prior, per joint) and the RMS normal contact
             force ``force_scale`` (N); set by ``fit_prior``. Such a model also holds ``x_varied``:
             an input column that never varied in training (φ and u on the flat plane, where every
             sample is in contact) is held at its training value, so a state the data never showed
@@ -31,7 +31,8 @@ class Normaliser(nn.Module):
         self.register_buffer("y_std", torch.ones(out_dim))
         self.prior = bool(prior)
         if self.prior:
-            self.register_buffer("r_scale", torch.ones(out_dim))
+            self.register_buffer("r_mean", torch.zeros(out_dim))
+            self.register_buffer("r_std", torch.ones(out_dim))
             self.register_buffer("force_scale", torch.ones(()))
             self.register_buffer("x_varied", torch.ones(in_dim, dtype=torch.bool))
 
@@ -64,8 +65,9 @@ class Normaliser(nn.Module):
         tip acceleration the prior misses: ``uᵀJ_c (q̈ − q̈_prior) / (uᵀ J_c M⁻¹J_cᵀ u)``; 1 N without contact.
         """
         residual = (y - prior_qdd).to(torch.float64)
-        rms = residual.pow(2).mean(0).sqrt()
-        self.r_scale.copy_(torch.where(rms < MIN_STD, torch.ones_like(rms), rms))
+        std = residual.std(0, unbiased=False)
+        self.r_mean.copy_(residual.mean(0))
+        self.r_std.copy_(torch.where(std < MIN_STD, torch.ones_like(std), std))
         contact = phi > 0.5
         if bool(contact.any()):
             jc, u, minv_jct = (t[contact].to(torch.float64) for t in (jc, u, minv_jct))
@@ -79,7 +81,13 @@ class Normaliser(nn.Module):
         """What a structured model's forward pass reads (``pgnn.modules.structure``); None without a prior."""
         if not self.prior:
             return None
-        return {"y_mean": self.y_mean, "y_std": self.y_std, "r_scale": self.r_scale, "force_scale": self.force_scale}
+        return {
+            "y_mean": self.y_mean,
+            "y_std": self.y_std,
+            "r_mean": self.r_mean,
+            "r_std": self.r_std,
+            "force_scale": self.force_scale,
+        }
 
     def normalise_x(self, x: Tensor) -> Tensor:
         """Physical inputs (B, in_dim) -> standardised."""

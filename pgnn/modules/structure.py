@@ -5,9 +5,11 @@
 (``prior_qdd``) together with ``M_prior⁻¹ J_cᵀ`` (``minv_jct``). Two structures:
 
 - ``residual`` (``model=residual``): ``q̈ = q̈_prior + r``, the network's output ``o`` being the
-  residual scaled by the training residuals' RMS per joint: ``r = o · r_scale``. It is trained on
-  that scaled residual (``residual_weights``): the MSE of ``o`` against ``(q̈ − q̈_prior) / r_scale``.
-  Not centred, so a network that outputs zero is the prior exactly.
+  residual standardised with the training residuals' mean and std per joint:
+  ``r = o · r_std + r_mean``. It is trained on that standardised residual (``residual_weights``):
+  the MSE of ``o`` against ``(q̈ − q̈_prior − r_mean) / r_std``. Standardised, not only scaled: in
+  contact the prior's residual is mostly a near-constant part (the plane holding the arm up) and
+  the network has to learn its variation.
 - ``contact_force`` (``model=contact_force``): ``q̈ = q̈_prior + φ · M⁻¹J_cᵀ (u f_n + T f_t)``,
   where the network (3 outputs ``o``) sets the contact force: the normal force
   ``f_n = F · softplus(o₀) ≥ 0`` (the plane can only push: Signorini's condition in the force
@@ -16,7 +18,7 @@
   per member. ``T`` is an orthonormal tangent basis of the plane (``tangent_basis``) and ``F`` the
   training data's RMS normal contact force (``force_scale``, N), so ``o`` is of order one. In
   free motion (φ = 0) the model is the prior alone, whatever the network's weights. Trained, as the
-  residual model, on the residual it leaves scaled per joint by ``r_scale`` (``residual_weights``).
+  residual model, on its error scaled per joint by ``r_std`` (``residual_weights``).
 
 Both return standardised q̈ predictions, so the MSE, the paper's penalty (available on each), the
 projection, validation and the test metrics see them as they see an FFNN's.
@@ -74,10 +76,10 @@ def structured_qdd(structure: str, out: Tensor, extra: list[Tensor], batch: dict
         out: (…, B, outputs) the network's outputs.
         extra: The structure's per-member parameters (``EXTRA_PARAMETERS``), each (K, 1, 1).
         batch: ``prior_qdd`` (…, B, n), ``minv_jct`` (…, B, n, 3), ``u`` (…, B, 3), ``phi`` (…, B).
-        stats: ``r_scale`` (n,), ``force_scale`` () (the normaliser's).
+        stats: ``r_mean``, ``r_std`` (n,), ``force_scale`` () (the normaliser's).
     """
     if structure == "residual":
-        return batch["prior_qdd"] + out * stats["r_scale"]
+        return batch["prior_qdd"] + out * stats["r_std"] + stats["r_mean"]
     if structure == "contact_force":
         force = contact_force(out, extra[0], batch["u"], stats["force_scale"])
         generalised = torch.matmul(batch["minv_jct"], force.unsqueeze(-1)).squeeze(-1)  # M⁻¹J_cᵀ f, rad/s²
@@ -91,5 +93,5 @@ def structured_pred(structure: str, out: Tensor, extra: list[Tensor], batch: dic
 
 
 def residual_weights(stats: dict) -> Tensor:
-    """(n,) per-joint factors turning a standardised-q̈ error into a scaled-residual one: ``y_std / r_scale``."""
-    return stats["y_std"] / stats["r_scale"]
+    """(n,) per-joint factors turning a standardised-q̈ error into a standardised-residual one: ``y_std / r_std``."""
+    return stats["y_std"] / stats["r_std"]
