@@ -164,6 +164,7 @@ class ContactDataModule(L.LightningDataModule):
         self.shuffle_seeds = [int(seed) for seed in shuffle_seeds]
         self.steps_per_block = int(steps_per_block)
         self.prior = None if prior is None else {"error": float(prior["error"]), "seed": int(prior["seed"])}
+        self._scenes: dict = {}  # env name -> its compiled scene, for the prior's terms
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
         self.splits: dict[str, Split] = {
@@ -271,7 +272,9 @@ class ContactDataModule(L.LightningDataModule):
 
     def _prior_terms(self, name: str, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, jc: np.ndarray) -> dict:
         """``prior_qdd`` (N, n) and ``minv_jct`` (N, n, 3) of env ``name``'s prior at these samples (float64)."""
-        prior = rigid_body_prior(build_scene(self.envs[name]), error=self.prior["error"], seed=self.prior["seed"])
+        if name not in self._scenes:  # one scene (and so one cached prior) per env, for all three parts
+            self._scenes[name] = build_scene(self.envs[name])
+        prior = rigid_body_prior(self._scenes[name], error=self.prior["error"], seed=self.prior["seed"])
         minv, h = prior.terms(q, qd)
         return {
             "prior_qdd": np.einsum("bij,bj->bi", minv, tau + h),
