@@ -7,6 +7,13 @@ and checkpointing have seen the epoch: the epoch number and cap, train and valid
 metrics, the best validation MSE so far and its epoch, the time per epoch, and two
 estimates of the remaining time: the soonest early stopping can end the run (if the
 validation MSE does not improve again) and the cap.
+
+Compiling is left out of the time per epoch: the module's ``compile_seconds`` (seconds its
+training step has spent compiling so far, ``MemberGroup.compile_seconds``) is read at the start
+and end of every epoch, the difference is taken off that epoch's duration and the line says
+"compiling took N s". The first epoch of a compiled run (its first graph, cold: about half a
+minute on a 2-core machine) and the epochs where stopped members shrink the group (a graph per
+new group size) would otherwise read as the speed of every epoch to come.
 """
 
 from __future__ import annotations
@@ -28,6 +35,13 @@ _SHOWN = (  # (metric, label), in this order, when logged
     ("train/lambda", "λ"),
 )
 _RECENT_EPOCHS = 5  # epochs averaged for the time per epoch
+_COMPILE_SHOWN_S = 0.5  # an epoch's compiling is named on its line from this many seconds
+
+
+def compile_seconds(module: L.LightningModule) -> float:
+    """Seconds ``module``'s training step has spent compiling so far (its ``compile_seconds``; 0 without one)."""
+    value = getattr(module, "compile_seconds", None)
+    return float(value) if value is not None else 0.0
 
 
 def format_duration(seconds: float) -> str:
@@ -86,7 +100,9 @@ class ProgressLog(L.Callback):
         self.members = members
         self._fit_start: float | None = None
         self._epoch_start: float | None = None
-        self._durations: list[float] = []
+        self._durations: list[float] = []  # each epoch's wall time less its compiling
+        self._compiled_before = 0.0
+        self._compiled_in_epoch = 0.0
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
@@ -101,10 +117,13 @@ class ProgressLog(L.Callback):
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._epoch_start = time.perf_counter()
+        self._compiled_before = compile_seconds(pl_module)
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._compiled_in_epoch = max(compile_seconds(pl_module) - self._compiled_before, 0.0)
         if self._epoch_start is not None:
-            self._durations.append(time.perf_counter() - self._epoch_start)
+            elapsed = time.perf_counter() - self._epoch_start
+            self._durations.append(max(elapsed - self._compiled_in_epoch, 0.0))
         self._report(trainer)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -137,6 +156,8 @@ class ProgressLog(L.Callback):
             if values:
                 parts.append(f"val mse {values[0]:.4g} … {values[len(values) // 2]:.4g} … {values[-1]:.4g}")
         parts.append(f"{format_duration(per_epoch) if per_epoch >= 1 else f'{per_epoch:.2f} s'}/epoch")
+        if self._compiled_in_epoch >= _COMPILE_SHOWN_S:
+            parts.append(f"compiling took {format_duration(self._compiled_in_epoch)} (not counted)")
         if training:
             stopper = self.members.stopping
             estimates = [
