@@ -92,3 +92,16 @@ def apply(tau: np.ndarray, dither: np.ndarray, torque_limits: np.ndarray) -> tup
     wanted = tau + dither
     applied = np.clip(wanted, -torque_limits, torque_limits)
     return applied, bool(np.any(applied != wanted))
+
+
+def apply_into(tau: np.ndarray, dither: np.ndarray, lower: np.ndarray, upper: np.ndarray, scratch) -> bool:
+    """``apply`` in place, bit for bit: ``tau`` becomes ``clip(tau + dither, lower, upper)``; whether it clipped.
+
+    ``scratch`` is a pair of (nv,) buffers, float64 and bool, reused from one step to the next
+    (the generation loop runs this at every simulation step).
+    """
+    wanted, mask = scratch
+    np.add(tau, dither, out=wanted)
+    np.maximum(wanted, lower, out=tau)
+    np.minimum(tau, upper, out=tau)
+    return bool(np.count_nonzero(np.not_equal(tau, wanted, out=mask)))

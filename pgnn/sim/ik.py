@@ -10,6 +10,7 @@ solution, so the joint path is continuous.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
 import numpy as np
@@ -90,11 +91,17 @@ def _solve_point(model, data, site, target, axis, q, q_rest, settings) -> tuple[
     Converging the null space too makes the solution a function of the target alone (the
     posture closest to ``q_rest`` on the self-motion manifold), not of the path that led
     there, so a closed circle gives a closed joint path without drift at the seam.
+
+    The small vector operations are written out (``_cross``, ``_norm``, buffers for the stacked
+    Jacobian and error): numpy's general ``cross``, ``vstack`` and ``clip`` spent most of the time
+    here on argument handling. The arithmetic is the same, operation for operation.
     """
     lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
+    jac = np.zeros((6, model.nv))  # rows 0-2: positional Jacobian; 3-5: angular, the axis component projected out
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    err = np.empty(6)
     eye = np.eye(model.nv)
+    damping = settings.damping**2 * np.eye(6)
     settled = False
     for iteration in range(settings.max_iterations + 1):
         data.qpos[:] = q
@@ -102,22 +109,36 @@ def _solve_point(model, data, site, target, axis, q, q_rest, settings) -> tuple[
         mujoco.mj_comPos(model, data)
         pos, current = tip_pose(model, data, site)
         e_pos = target - pos
-        position_error = float(np.linalg.norm(e_pos))
-        axis_error = float(np.arccos(np.clip(current @ axis, -1.0, 1.0)))
+        position_error = _norm(e_pos)
+        axis_error = float(np.arccos(min(max(current @ axis, -1.0), 1.0)))
         mujoco.mj_jacSite(model, data, jacp, jacr, site)
         # Rows of the angular Jacobian along the current axis are projected out: spinning
         # the cone about its own axis neither helps nor hurts the task.
-        jac = np.vstack([jacp, jacr - np.outer(current, current) @ jacr])
-        err = np.concatenate([e_pos, np.cross(current, axis)])
-        pinv = jac.T @ np.linalg.inv(jac @ jac.T + settings.damping**2 * np.eye(6))
+        jac[:3] = jacp
+        np.subtract(jacr, (current[:, None] * current[None, :]) @ jacr, out=jac[3:])
+        err[:3] = e_pos
+        err[3:] = _cross(current, axis)
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + damping)
         task_met = position_error < settings.position_tolerance and axis_error < settings.axis_tolerance
         if (task_met and settled) or iteration == settings.max_iterations:
             return q, position_error, axis_error
         dq = pinv @ err + (eye - pinv @ jac) @ (settings.posture_gain * (q_rest - q))
-        norm = np.linalg.norm(dq)
+        norm = _norm(dq)
         if norm > settings.step_limit:
             dq *= settings.step_limit / norm
-        previous, q = q, np.clip(q + dq, lo, hi)
+        previous, q = q, np.minimum(np.maximum(q + dq, lo), hi)
         # settled: the posture stopped moving (a joint limit can hold it where the pull is not zero)
-        settled = np.linalg.norm(q - previous) < settings.nullspace_tolerance
+        settled = _norm(q - previous) < settings.nullspace_tolerance
     raise AssertionError("unreachable")
+
+
+def _norm(x: np.ndarray) -> float:
+    """``float(np.linalg.norm(x))`` of a vector, as numpy computes it (the square root of ``x @ x``)."""
+    return math.sqrt(x.dot(x))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> list[float]:
+    """``np.cross(a, b)`` of two 3-vectors, component by component as numpy forms it."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]

@@ -28,7 +28,7 @@ from pgnn.errors import ConfigError, IKError
 from pgnn.sim.circles import Circle, desired_tip_path
 from pgnn.sim.contact import ContactScratch, record_contact
 from pgnn.sim.controller import ComputedTorque
-from pgnn.sim.excitation import Excitation, apply, trajectory_rng
+from pgnn.sim.excitation import Excitation, apply_into, trajectory_rng
 from pgnn.sim.ik import IKSettings, solve_path, tip_pose
 from pgnn.sim.observation import Observation, measure
 from pgnn.sim.scene import Scene
@@ -212,7 +212,7 @@ def _simulate(
     """Step MuJoCo under the controller along ``reference`` (q, qd, qdd at ``steps``), recording the circle's samples.
 
     ``dither`` (one row per step, N m), if given, is added to the controller's torque and the sum
-    clipped to the motor limits (``pgnn.sim.excitation.apply``); None leaves the torque untouched.
+    clipped to the motor limits (``pgnn.sim.excitation.apply_into``); None leaves the torque untouched.
 
     Returns:
         The samples (``SAMPLE_FIELDS``; the measured fields and ``traj``, ``tip_dist`` not yet
@@ -222,9 +222,12 @@ def _simulate(
     model = scene.model
     substeps, n_samples = step_counts(env_cfg.sim, float(env_cfg.period_s))
     tolerance = float(env_cfg.phi.tolerance)
-    recorded_steps = n_samples * substeps
     q_ref, qd_ref, qdd_ref = reference
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
+    # the step index of each sample: every substeps-th step of the circle, from t = 0
+    rows = np.flatnonzero((steps >= 0) & (steps < n_samples * substeps) & (steps % substeps == 0))
+    sample_of_step = np.full(len(steps), -1)
+    sample_of_step[rows] = np.arange(n_samples)
 
     data = mujoco.MjData(model)
     data.qpos[:] = q_start
@@ -234,30 +237,31 @@ def _simulate(
     }
     saturated = np.zeros(n_samples, dtype=bool)
     q_stream = np.empty((len(steps), model.nq))
-    rows = np.empty(n_samples, dtype=int)
     scratch = ContactScratch(model)
+    # views into data's own buffers (bound once: an attribute of MjData builds a new view at every access)
+    qpos, qvel, qacc, ctrl = data.qpos, data.qvel, data.qacc, data.ctrl
+    tau = np.empty(model.nv)
+    lower, upper = -scene.torque_limits, np.array(scene.torque_limits, dtype=float)
+    dither_scratch = (np.empty(model.nv), np.empty(model.nv, dtype=bool))
 
-    for k, step in enumerate(steps):
+    for k, j in enumerate(sample_of_step.tolist()):
         mujoco.mj_step1(model, data)
-        tau, clipped = controller(model, data, q_ref[k], qd_ref[k], qdd_ref[k])
+        clipped = controller.torque_into(tau, model, data, q_ref[k], qd_ref[k], qdd_ref[k])
         if dither is not None:
-            tau, clipped_sum = apply(tau, dither[k], scene.torque_limits)
+            clipped_sum = apply_into(tau, dither[k], lower, upper, dither_scratch)
             clipped = clipped or clipped_sum
-        data.ctrl[:] = tau
-        q_stream[k] = data.qpos
-        record = 0 <= step < recorded_steps and step % substeps == 0
-        if record:
-            j = step // substeps
-            rows[j] = k
-            out["q_true"][j] = data.qpos
-            out["qd_true"][j] = data.qvel
+        ctrl[:] = tau
+        q_stream[k] = qpos
+        if j >= 0:
+            out["q_true"][j] = qpos
+            out["qd_true"][j] = qvel
             out["tau_true"][j] = tau
             out["t"][j] = times[k]
             saturated[j] = clipped
             record_contact(scene, data, out, j, scratch, tolerance)
         mujoco.mj_step2(model, data)
-        if record:
-            out["qdd_true"][j] = data.qacc  # forward dynamics at the recorded (q, qd, tau)
+        if j >= 0:
+            out["qdd_true"][j] = qacc  # forward dynamics at the recorded (q, qd, tau)
     return out, saturated, q_stream, rows
 
 
