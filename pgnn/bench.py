@@ -6,7 +6,8 @@ the same data for ``model=pgnn`` and ``model=ffnn``; data generation (control st
 second and seconds per environment for 1 and 2 workers) against MuJoCo's bare
 ``mj_step``; the peak memory of a training run; and the wall time of the ``table1`` and
 ``table2`` sweeps (fixed epochs per job) one job at a time against joblib with 2 jobs; and (section
-``ensemble``) K runs trained as one stacked group against one run and the bare loop.
+``ensemble``) K runs trained as one stacked group against one run and the bare loop; and (section
+``rollouts``) the closed-loop rollouts of runs one at a time against all of them in lockstep.
 Prints a table and writes JSON.
 """
 
@@ -56,7 +57,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="group sizes of the ensemble section (default 6 18 72; --quick: 3)",
     )
     parser.add_argument(
-        "--skip", choices=("training", "generation", "memory", "sweep", "ensemble"), nargs="*", default=[]
+        "--skip", choices=("training", "generation", "memory", "sweep", "ensemble", "rollouts"), nargs="*", default=[]
     )
     parser.add_argument("--out", type=pathlib.Path, default=None, help="JSON file (default outputs/bench/...)")
     parser.add_argument("--data-dir", type=pathlib.Path, default=None, help="dataset cache for the training part")
@@ -89,6 +90,8 @@ def run(args: argparse.Namespace) -> dict:
             result["ensemble"] = ensemble.compare(
                 train_overrides, epochs=epochs, sizes=members, output_dir=pathlib.Path(tmp)
             )
+    if "rollouts" not in args.skip:
+        result["rollouts"] = _rollouts(args, train_overrides)
     if "memory" not in args.skip:
         result["peak_memory_mb"] = training.peak_memory_mb([*train_overrides, "trainer.max_epochs=1"])
     if "generation" not in args.skip:
@@ -103,6 +106,15 @@ def run(args: argparse.Namespace) -> dict:
                 experiments, sweep_overrides, jobs=args.sweep_jobs, output_dir=pathlib.Path(tmp)
             )
     return result
+
+
+def _rollouts(args: argparse.Namespace, train_overrides: list[str]) -> dict:
+    """The ``rollouts`` section: runs x trajectories one run at a time and in lockstep (``benchmarks.rollouts``)."""
+    from pgnn.benchmarks import rollouts
+
+    size = rollouts.QUICK if args.quick else rollouts.FULL
+    with tempfile.TemporaryDirectory(prefix="pgnn-bench-rollouts-") as tmp:
+        return rollouts.compare(train_overrides, **size, output_dir=pathlib.Path(tmp))
 
 
 def _sizes(args: argparse.Namespace) -> dict:
@@ -181,6 +193,14 @@ def format_table(result: dict) -> str:
             lines.append(f"  {label:19} {row['member_samples_per_s']:10.0f}  ({row['ratio_vs_bare']:.2f}x bare)")
             if row["training_step"] != "compiled":
                 lines.append(f"    (uncompiled: {row['fallback_reason']})")
+    if "rollouts" in result:
+        ro = result["rollouts"]
+        lines += [
+            "",
+            f"rollouts of {ro['runs']} runs x {ro['trajectories']} test trajectories (runs/s, 1 thread)",
+            f"  one run at a time {ro['single_runs_per_s']:8.3f}  in lockstep {ro['lockstep_runs_per_s']:8.3f}"
+            f"  speed-up {ro['speedup']:.2f}x  (largest relative difference {ro['max_relative_difference']:.1e})",
+        ]
     if "peak_memory_mb" in result:
         lines.append(f"peak memory of a training run: {result['peak_memory_mb']:.0f} MB")
     if "generation" in result:

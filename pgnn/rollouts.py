@@ -6,8 +6,10 @@ generation's computed-torque controller on its test trajectories (``pgnn.sim.eva
 the run's own config: the data module it was tested with (same datasets, same test
 trajectories) and its model (the checkpoint of a network; a baseline refitted as it was scored).
 The scores go to ``<run dir>/rollouts.json``; a run whose rollouts.json already holds the same
-checkpoint, config and settings is skipped. ``--workers N`` evaluates N runs at once, in spawned
-processes of one torch thread each. ``python -m pgnn.report`` shows the scores as its
+checkpoint, config and settings is skipped. The runs of one test set (env, dataset and test
+trajectories) are rolled out together, in lockstep (``pgnn.rollout_runs.evaluate_runs``: one model
+call per simulation step for all of them). ``--workers N`` splits the runs into N chunks, each
+rolled out in lockstep in a spawned process of one torch thread. ``python -m pgnn.report`` shows the scores as its
 "Closed-loop rollouts" table.
 """
 
@@ -15,46 +17,20 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import math
 import multiprocessing
 import os
 import pathlib
 import sys
-import time
 from collections.abc import Sequence
-from typing import Any
 
 import torch
-from omegaconf import DictConfig
 
-from pgnn.data.datamodule import ContactDataModule
-from pgnn.data.dataset import config_hash
 from pgnn.errors import ConfigError
-from pgnn.modules.dynamics_module import DynamicsModule
-from pgnn.modules.predictors import baseline_predict, network_predictor
 from pgnn.reporting.collect import Run
-from pgnn.results import ROLLOUTS_FORMAT_VERSION
+from pgnn.rollout_runs import evaluate_run, evaluate_runs, pooled_mean, settings
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
-from pgnn.sim import build_scene
-from pgnn.sim.evaluation import evaluate_model
-from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict
-from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
-from pgnn.training import build_datamodule
-from pgnn.training.build import model_prior
 
-
-def settings(trajectories: int | None = None) -> dict[str, Any]:
-    """The rollout settings recorded in rollouts.json (a run is evaluated again when they change).
-
-    Args:
-        trajectories: Test trajectories per test env (the first N), or None for all.
-    """
-    return {
-        "horizons": list(OPEN_LOOP_HORIZONS),
-        "stride": OPEN_LOOP_STRIDE,
-        "threshold_m": DIVERGENCE_THRESHOLD,
-        "trajectories": trajectories,
-    }
+__all__ = ["evaluate_run", "evaluate_runs", "find_runs", "main", "pooled_mean", "settings"]
 
 
 def find_runs(directories: Sequence[pathlib.Path]) -> tuple[list[pathlib.Path], list[str]]:
@@ -87,105 +63,6 @@ def find_runs(directories: Sequence[pathlib.Path]) -> tuple[list[pathlib.Path], 
     return runs, notes
 
 
-def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> dict:
-    """Roll the run's model out on its test trajectories and write ``<run dir>/rollouts.json``.
-
-    Args:
-        run_dir: A run directory (``find_runs``).
-        trajectories: The first N test trajectories of each test env; None: all of them.
-
-    Returns:
-        The rollouts.json content.
-
-    Raises:
-        ConfigError: a missing checkpoint, an unknown baseline, data that are not the run's (another
-            dataset hash, or samples this env config does not reproduce).
-    """
-    started = time.perf_counter()
-    run = RunDir(run_dir)
-    results = run.read_results()
-    checkpoint = run.checkpoint_file(results)
-    baseline = results.get("baseline")
-    if checkpoint is None and not baseline:
-        raise ConfigError(f"run {run_dir}: results.json names neither a checkpoint nor a baseline")
-    network = DynamicsModule.load(str(checkpoint)) if checkpoint is not None else None
-    cfg = run.load_config()
-    datamodule = _run_datamodule(run, cfg, results)
-    per_env = {}
-    for env in cfg.scenario.test:
-        if network is not None:
-            predict = network_predictor(network, build_scene(datamodule.envs[env]))
-        else:
-            predict = baseline_predict(str(baseline), datamodule, env=env, prior=model_prior(cfg))
-        per_env[env] = _roll_out_env(datamodule, env, predict, trajectories)
-    rollouts = {
-        "format_version": ROLLOUTS_FORMAT_VERSION,
-        "checkpoint": results.get("checkpoint") or "",
-        "config_hash": results.get("config_hash"),
-        "model": results.get("model"),
-        "baseline": baseline,
-        "dataset_hashes": datamodule.hashes,
-        "settings": settings(trajectories),
-        "n_trajectories": sum(len(r["trajectories"]) for r in per_env.values()),
-        "mean": pooled_mean(per_env),
-        "per_env": per_env,
-        "wall_time_s": time.perf_counter() - started,
-    }
-    run.write_rollouts(rollouts)
-    return rollouts
-
-
-def _run_datamodule(run: RunDir, cfg: DictConfig, results: dict) -> ContactDataModule:
-    """The data module the run was tested with, set up; ConfigError when this pgnn makes other datasets of it."""
-    datamodule = build_datamodule(cfg)
-    expected = results.get("dataset_hashes") or {}
-    now = {name: config_hash(datamodule.envs[name]) for name in datamodule.env_names}
-    if expected and now != expected:  # before loading: a dataset that is not the run's is not generated
-        raise ConfigError(
-            f"run {run.path}: it was trained and tested on the datasets {expected}; this pgnn makes {now} of its "
-            "config (the data format, MuJoCo or Menagerie changed since): re-run the job to roll it out"
-        )
-    datamodule.setup("fit")
-    return datamodule
-
-
-def _roll_out_env(datamodule: ContactDataModule, env: str, predict: Predict, trajectories: int | None) -> dict:
-    """``evaluate_model`` of ``predict`` on env's test trajectories (the first ``trajectories``; None: all)."""
-    env_cfg = datamodule.envs[env]
-    scene = build_scene(env_cfg)
-    test = [int(i) for i in datamodule.splits[env].test]
-    return evaluate_model(
-        predict=predict,
-        env_cfg=env_cfg,
-        arrays=datamodule.datasets[env].arrays,
-        trajectories=test if trajectories is None else test[:trajectories],
-        scene=scene,
-        horizons=OPEN_LOOP_HORIZONS,
-        stride=OPEN_LOOP_STRIDE,
-        threshold=DIVERGENCE_THRESHOLD,
-    )
-
-
-def pooled_mean(per_env: dict[str, dict]) -> dict:
-    """Means over every trajectory of every env (``evaluate_model``'s ``mean``, pooled across envs).
-
-    Each metric is averaged over the trajectories where it is defined (tracking over those that did
-    not blow up, time to divergence over those that diverged); None where it is nowhere defined.
-    """
-    trajs = [m for report in per_env.values() for m in report["trajectories"]]
-
-    def mean(values: list) -> float | None:
-        defined = [float(v) for v in values if v is not None and math.isfinite(v)]
-        return sum(defined) / len(defined) if defined else None
-
-    out: dict[str, Any] = {k: mean([m[k] for m in trajs]) for k in MEAN_KEYS}
-    out["diverged_fraction"] = mean([float(m["diverged"]) for m in trajs])
-    out["blew_up_fraction"] = mean([float(m["blew_up"]) for m in trajs])
-    horizons = trajs[0]["open_loop_q_rms_rad"] if trajs else {}
-    out["open_loop_q_rms_rad"] = {n: mean([m["open_loop_q_rms_rad"][n] for m in trajs]) for n in horizons}
-    return out
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m pgnn.rollouts",
@@ -195,7 +72,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--trajectories", type=int, default=None, metavar="N", help="the first N test trajectories of each test env"
     )
-    parser.add_argument("--workers", type=int, default=1, metavar="N", help="runs evaluated at once, in N processes")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="split the runs into N chunks, each rolled out in lockstep in its own process",
+    )
     args = parser.parse_args(argv)
     try:
         for name, value in (("--trajectories", args.trajectories), ("--workers", args.workers)):
@@ -239,31 +122,33 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _evaluate_all(todo: list[pathlib.Path], trajectories: int | None, workers: int):
-    """(run dir, rollouts dict or the ConfigError that stopped it), in the order they finish."""
+    """(run dir, rollouts dict or the ConfigError that stopped it), in the order they finish.
+
+    The runs are rolled out in lockstep (``evaluate_runs``); with ``workers`` > 1 they are split into
+    that many contiguous chunks, each rolled out in lockstep in its own process.
+    """
     if workers == 1 or len(todo) <= 1:
         if todo:
             _one_thread()
-        for run_dir in todo:
-            yield run_dir, _evaluate_or_error(run_dir, trajectories)
+        yield from evaluate_runs(todo, trajectories=trajectories)
         return
+    n = min(workers, len(todo))
+    chunks = [todo[len(todo) * i // n : len(todo) * (i + 1) // n] for i in range(n)]
     # spawn, not fork: this process may hold torch or MuJoCo state that forking would copy
     with concurrent.futures.ProcessPoolExecutor(
-        max_workers=min(workers, len(todo)), mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread
+        max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread
     ) as pool:
-        futures = {pool.submit(_evaluate_or_error, run_dir, trajectories): run_dir for run_dir in todo}
+        futures = [pool.submit(_evaluate_chunk, chunk, trajectories) for chunk in chunks]
         for future in concurrent.futures.as_completed(futures):
-            yield futures[future], future.result()
+            yield from future.result()
 
 
 def _one_thread() -> None:
-    torch.set_num_threads(1)  # B is at most a few hundred rows: one thread per process is fastest
+    torch.set_num_threads(1)  # B is at most a few thousand rows: one thread per process is fastest
 
 
-def _evaluate_or_error(run_dir: pathlib.Path, trajectories: int | None) -> dict | ConfigError:
-    try:
-        return evaluate_run(run_dir, trajectories=trajectories)
-    except ConfigError as err:
-        return err
+def _evaluate_chunk(chunk: list[pathlib.Path], trajectories: int | None) -> list:
+    return list(evaluate_runs(chunk, trajectories=trajectories))
 
 
 def _row(run_dir: pathlib.Path, results: dict, rollouts: dict | None, status: str) -> dict:

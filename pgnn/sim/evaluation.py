@@ -13,7 +13,14 @@ import numpy as np
 from pgnn.errors import ConfigError
 from pgnn.results import json_safe
 from pgnn.sim.circles import sample_circles
-from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE, Predict, closed_loop, open_loop_error
+from pgnn.sim.harness import (
+    OPEN_LOOP_HORIZONS,
+    OPEN_LOOP_STRIDE,
+    ClosedLoopRun,
+    Predict,
+    closed_loop,
+    open_loop_error,
+)
 from pgnn.sim.integration import INTEGRATOR_NAMES
 from pgnn.sim.reference import ReferenceTrajectory, reference_trajectory
 from pgnn.sim.scene import Scene, build_scene
@@ -53,15 +60,40 @@ def evaluate_model(
         ConfigError: an index not in the data, or data that this env config does not reproduce.
     """
     scene = scene if scene is not None else build_scene(env_cfg)
-    references = _references(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
+    references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
     runs = closed_loop(predict=predict, scene=scene, env_cfg=env_cfg, references=references)
+    errors = [
+        open_loop_error(predict=predict, scene=scene, env_cfg=env_cfg, reference=ref, horizons=horizons, stride=stride)
+        for ref in references
+    ]
+    return report(
+        scene=scene,
+        env_cfg=env_cfg,
+        references=references,
+        runs=runs,
+        errors=errors,
+        horizons=horizons,
+        stride=stride,
+        threshold=threshold,
+    )
+
+
+def report(
+    *,
+    scene: Scene,
+    env_cfg,
+    references: Sequence[ReferenceTrajectory],
+    runs: Sequence[ClosedLoopRun],
+    errors: Sequence[Mapping[int, float]],
+    horizons: Sequence[int],
+    stride: int,
+    threshold: float,
+) -> dict:
+    """``evaluate_model``'s dict of one model's closed-loop ``runs`` and open-loop ``errors``, one per reference."""
     per_traj = []
-    for run, ref in zip(runs, references, strict=True):
+    for run, ref, error in zip(runs, references, errors, strict=True):
         metrics = closed_loop_metrics(run=run, reference=ref, plane=scene.plane, threshold=threshold)
-        errors = open_loop_error(
-            predict=predict, scene=scene, env_cfg=env_cfg, reference=ref, horizons=horizons, stride=stride
-        )
-        metrics["open_loop_q_rms_rad"] = json_safe(errors)
+        metrics["open_loop_q_rms_rad"] = json_safe(dict(error))
         metrics["trace"] = height_trace(run=run, reference=ref, plane=scene.plane)
         per_traj.append(metrics)
     return {
@@ -78,7 +110,7 @@ def evaluate_model(
     }
 
 
-def _references(
+def references_of(
     *, scene: Scene, env_cfg, arrays: Mapping[str, np.ndarray], trajectories: Sequence[int]
 ) -> list[ReferenceTrajectory]:
     """The reference of each index in ``trajectories`` from its samples in ``arrays``; ConfigError if one is missing."""

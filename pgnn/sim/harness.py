@@ -110,6 +110,18 @@ def mujoco_qacc(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, qd: n
     return out
 
 
+class RowCall(Protocol):
+    """What the row loops call once per simulation step: ``(q, qd, tau, features, rows) -> qdd``.
+
+    ``q, qd, tau``: (B, 7) the rows being stepped; ``features``: the contact buffers of every row
+    (``contact_buffers``); ``rows``: (B,) their row indices, ascending.
+    """
+
+    def __call__(
+        self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, features: dict[str, np.ndarray], rows: np.ndarray
+    ) -> np.ndarray: ...
+
+
 def closed_loop(
     *, predict: Predict, scene: Scene, env_cfg, references: Sequence[ReferenceTrajectory]
 ) -> list[ClosedLoopRun]:
@@ -128,6 +140,23 @@ def closed_loop(
     Returns:
         One run per reference, in order.
     """
+    return closed_loop_rows(call=predict_rows(predict), scene=scene, env_cfg=env_cfg, references=references)
+
+
+def predict_rows(predict: Predict) -> RowCall:
+    """``predict`` as a ``RowCall``: the contact inputs of the rows being stepped, the shape checked."""
+
+    def call(q, qd, tau, features: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
+        return _call(predict, q, qd, tau, features=features, rows=rows)
+
+    return call
+
+
+def closed_loop_rows(
+    *, call: RowCall, scene: Scene, env_cfg, references: Sequence[ReferenceTrajectory]
+) -> list[ClosedLoopRun]:
+    """``closed_loop`` with one row per reference (a reference may be given several times, one row each)
+    and ``call`` in place of the model: what ``pgnn.sim.lockstep`` runs many models with."""
     model = scene.model
     stepping_rules = _Stepping(scene, env_cfg)
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
@@ -150,7 +179,7 @@ def closed_loop(
                 stepping_rules.contact_and_mass(datas[r], features, r, mass[r])
         rows = np.array(stepping)
         states = (np.stack([runs.q[r][k] for r in stepping]), np.stack([runs.qd[r][k] for r in stepping]))
-        qdd = _call(predict, *states, np.stack([runs.tau[r][k] for r in stepping]), features=features, rows=rows)
+        qdd = call(*states, np.stack([runs.tau[r][k] for r in stepping]), features, rows)
         runs.store(k, stepping, *stepping_rules.integrate(*states, qdd, mass=mass[rows]))
     return runs.finished(references)
 
@@ -185,15 +214,62 @@ def open_loop_error(
     Raises:
         ConfigError: a horizon < 1, stride < 1, or no start point leaves room for the longest horizon.
     """
-    horizons, starts = _open_loop_starts(reference, horizons, stride)
+    horizons, starts = open_loop_starts(reference, horizons, stride)
+    start = OpenLoopStart.of(reference, starts, horizons[-1])
+    return open_loop_rows(call=predict_rows(predict), scene=scene, env_cfg=env_cfg, start=start, horizons=horizons)[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class OpenLoopStart:
+    """The rows of open-loop runs: start states, the torques applied and MuJoCo's q after each step.
+
+    Attributes:
+        q, qd: (B, 7) start states; tau: (H, B, 7) the torque of each step; q_true: (H, B, 7) MuJoCo's q
+        after each step; groups: consecutive row ranges scored together (one RMS each).
+    """
+
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    q_true: np.ndarray
+    groups: tuple[slice, ...]
+
+    @classmethod
+    def of(cls, reference: ReferenceTrajectory, starts: np.ndarray, longest: int) -> OpenLoopStart:
+        """The rows of ``reference``'s ``starts`` (``open_loop_starts``) for ``longest`` steps, one group."""
+        steps = starts[None, :] + np.arange(longest)[:, None]
+        return cls(
+            q=reference.q[starts].copy(),
+            qd=reference.qd[starts].copy(),
+            tau=reference.tau[steps],
+            q_true=reference.q[steps + 1],
+            groups=(slice(0, len(starts)),),
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[OpenLoopStart]) -> OpenLoopStart:
+        """The rows of every part, one after the other; each part's groups kept (shifted)."""
+        offsets = np.cumsum([0, *(len(p.q) for p in parts)])
+        groups = tuple(
+            slice(g.start + int(o), g.stop + int(o)) for p, o in zip(parts, offsets, strict=False) for g in p.groups
+        )
+        cat = {f: np.concatenate([getattr(p, f) for p in parts], axis=0) for f in ("q", "qd")}
+        steps = {f: np.concatenate([getattr(p, f) for p in parts], axis=1) for f in ("tau", "q_true")}
+        return cls(**cat, **steps, groups=groups)
+
+
+def open_loop_rows(
+    *, call: RowCall, scene: Scene, env_cfg, start: OpenLoopStart, horizons: Sequence[int]
+) -> list[dict[int, float]]:
+    """``open_loop_error`` of the rows of ``start`` with ``call`` in place of the model: one dict per group."""
     model = scene.model
     stepping_rules = _Stepping(scene, env_cfg)
     data = mujoco.MjData(model)
-    b_count, nv = len(starts), model.nv
-    q, qd = reference.q[starts].copy(), reference.qd[starts].copy()
+    b_count, nv = len(start.q), model.nv
+    q, qd = start.q.copy(), start.qd.copy()
     mass = np.zeros((b_count, nv, nv))
-    errors: dict[int, float] = {}
-    for step in range(horizons[-1]):
+    errors: list[dict[int, float]] = [{} for _ in start.groups]
+    for step in range(max(horizons)):
         features = contact_buffers(b_count, nv)
         alive = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
         with huge_values_allowed():
@@ -202,12 +278,11 @@ def open_loop_error(
                 stepping_rules.contact_and_mass(data, features, b, mass[b])
         qdd = np.full((b_count, nv), np.nan)
         if alive.any():
-            qdd[alive] = _call(
-                predict, q[alive], qd[alive], reference.tau[starts + step][alive], features=features, rows=alive
-            )
+            qdd[alive] = call(q[alive], qd[alive], start.tau[step][alive], features, np.flatnonzero(alive))
         q, qd = stepping_rules.integrate(q, qd, qdd, mass=mass)
         if step + 1 in horizons:
-            errors[step + 1] = _rms_error(q, reference.q[starts + step + 1])
+            for group, out in zip(start.groups, errors, strict=True):
+                out[step + 1] = _rms_error(q[group], start.q_true[step][group])
     return errors
 
 
@@ -269,7 +344,7 @@ class _Lockstep:
         ]
 
 
-def _open_loop_starts(
+def open_loop_starts(
     reference: ReferenceTrajectory, horizons: Sequence[int], stride: int
 ) -> tuple[list[int], np.ndarray]:
     """The sorted distinct horizons and the start steps (``open_loop_error``); ConfigError if there are none."""

@@ -1,0 +1,132 @@
+"""Many trained models as one ``pgnn.sim.lockstep.RowsPredict``: networks of one architecture stacked.
+
+Plain networks (``model=ffnn``, ``pgnn``, ``projected``: an ``MLP`` behind the normaliser, projected
+or not) of equal layer widths and precision become the members of one ``StackedMLP``; a simulation
+step evaluates every row of all of them in one ``stacked_forward`` call (each row by its own
+model's member, with its model's normaliser), then projects the projected models' rows as
+``DynamicsModule.predict`` does. Every other model (a structured one, whose rigid-body prior is
+MuJoCo work per state anyway, or a baseline) is called on its own rows, as alone.
+
+A stacked member computes in the same precision and order as ``DynamicsModule.predict``, but a
+batched matrix product may round differently from the unbatched one (float32: ~1e-7 relative per
+layer; torch's kernels depend on the shapes), so stacked rollouts equal lone ones to float32 rounding,
+not bitwise; tests/test_lockstep_rollouts.py checks how far.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pgnn.modules import losses
+from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.networks import MLP
+from pgnn.modules.predictors import network_predictor
+from pgnn.modules.stacked import StackedMLP, stacked_forward
+from pgnn.sim import Scene
+from pgnn.sim.harness import Predict
+from pgnn.sim.lockstep import RowsPredict
+
+
+class _Stack:
+    """Networks of one architecture, precision and projection: weights and normalisers stacked (K, ...)."""
+
+    def __init__(self, networks: Sequence[DynamicsModule]) -> None:
+        self.params = [p.detach() for p in StackedMLP([n.net for n in networks]).parameters()]
+        norms = [n.normaliser for n in networks]
+        self.stats = {k: torch.stack([getattr(m, k) for m in norms]).unsqueeze(1) for k in ("x_mean", "x_std")}
+        self.stats |= {k: torch.stack([getattr(m, k) for m in norms]).unsqueeze(1) for k in ("y_mean", "y_std")}
+        self.dtype = norms[0].x_mean.dtype
+        self.projection = networks[0].projection
+        self.second_order = bool(networks[0].hparams.get("second_order", False))
+        self.k = len(networks)
+
+    @torch.no_grad()
+    def __call__(self, member: np.ndarray, q, qd, tau, u, phi, *, jc, minv_a, jdot_qd) -> np.ndarray:
+        """q̈ (B, 7) of rows whose member is ``member`` (B,), physical units in and out (float64 numpy)."""
+        counts = np.bincount(member, minlength=self.k)
+        order = np.argsort(member, kind="stable")
+        slot = np.empty_like(member)
+        slot[order] = np.arange(len(member)) - np.repeat(np.cumsum(counts) - counts, counts)
+        x = torch.cat([_tensor(a, self.dtype) for a in (q, qd, tau, u, phi[:, None])], dim=1)
+        padded = torch.zeros(self.k, int(counts.max()), x.shape[1], dtype=self.dtype)
+        index = (torch.from_numpy(member), torch.from_numpy(slot))
+        padded[index] = x
+        h = (padded - self.stats["x_mean"]) / self.stats["x_std"]  # Normaliser.normalise_x, per member
+        y = stacked_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
+        qdd = y[index]
+        if self.projection is not None:
+            qdd = self._project(qdd, *(_tensor(a, self.dtype) for a in (u, phi, jc, minv_a, jdot_qd)))
+        return qdd.double().numpy()
+
+    def _project(self, qdd: Tensor, u: Tensor, phi: Tensor, jc: Tensor, minv_a: Tensor, jdot_qd: Tensor) -> Tensor:
+        """``DynamicsModule.predict``'s projection of the rows' q̈."""
+        direction = (
+            torch.matmul(jc.transpose(-1, -2), u.unsqueeze(-1)).squeeze(-1)
+            if self.projection == "euclidean"
+            else minv_a
+        )
+        return losses.project_onto_contact(
+            qdd=qdd, u=u, jc=jc, phi=phi, direction=direction, jdot_qd=jdot_qd if self.second_order else None
+        )
+
+
+def _tensor(a: np.ndarray, dtype: torch.dtype) -> Tensor:
+    """As ``predictors``: float64 numpy -> float32 tensor, then the network's precision."""
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).to(dtype)
+
+
+def stack_key(network: DynamicsModule) -> tuple | None:
+    """What networks must share to be stacked (layer shapes, precision, projection), or None: not stackable."""
+    if network.structure is not None or not isinstance(network.net, MLP):
+        return None
+    shapes = tuple(tuple(p.shape) for p in network.net.parameters())
+    second = bool(network.hparams.get("second_order", False))
+    return shapes, network.normaliser.x_mean.dtype, network.projection, second
+
+
+def lockstep_predictor(models: Sequence[DynamicsModule | Predict], scene: Scene) -> RowsPredict:
+    """The models (a trained network, or any ``Predict``: a baseline) as one ``RowsPredict`` in ``scene``.
+
+    Networks with the same ``stack_key`` form one stack (one call per step for all their rows); every
+    other model is called on each group of its rows (``pgnn.sim.lockstep.per_model``).
+    """
+    keys = [stack_key(m) if isinstance(m, DynamicsModule) else None for m in models]
+    stacks: dict[tuple, list[int]] = {}
+    for i, key in enumerate(keys):
+        if key is not None:
+            stacks.setdefault(key, []).append(i)
+    built = {key: _Stack([models[i] for i in members]) for key, members in stacks.items()}
+    member_of = np.full(len(models), -1)
+    for members in stacks.values():
+        member_of[members] = np.arange(len(members))
+    alone = {
+        i: network_predictor(m, scene) if isinstance(m, DynamicsModule) else m
+        for i, (m, key) in enumerate(zip(models, keys, strict=True))
+        if key is None
+    }
+    stack_of = np.array([-1 if key is None else list(stacks).index(key) for key in keys])
+
+    def predict(q, qd, tau, u, phi, *, jc, minv_a, jdot_qd, models, groups) -> np.ndarray:
+        out = np.empty_like(q)
+        contact = {"jc": jc, "minv_a": minv_a, "jdot_qd": jdot_qd}
+        for s, key in enumerate(built):
+            rows = np.flatnonzero(stack_of[models] == s)
+            if len(rows):
+                member = member_of[models[rows]]
+                out[rows] = built[key](member, q[rows], qd[rows], tau[rows], u[rows], phi[rows], **_at(contact, rows))
+        for group in np.unique(groups[stack_of[models] < 0]):
+            rows = np.flatnonzero(groups == group)
+            out[rows] = alone[int(models[rows[0]])](
+                q[rows], qd[rows], tau[rows], u[rows], phi[rows], **_at(contact, rows)
+            )
+        return out
+
+    return predict
+
+
+def _at(arrays: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[rows] for k, v in arrays.items()}

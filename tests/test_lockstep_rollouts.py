@@ -1,0 +1,128 @@
+"""Runs rolled out in lockstep (``pgnn.rollout_runs.evaluate_runs``) score what each run scores alone.
+
+The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only
+(the path ``python -m pgnn.rollouts`` took before lockstep). Six tiny runs of one env
+(helpers.configs.TINY_ENV, one epoch): two PGNN seeds and an FFNN (one stack of three members), a
+projected model (a stack of its own), a residual model (its rigid-body prior in the loop) and two
+baselines (rigid_body, constant).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import pathlib
+
+import numpy as np
+import pytest
+from helpers.configs import make_cfg
+from omegaconf import OmegaConf, open_dict
+
+from pgnn import rollout_runs, training
+from pgnn.modules.lockstep import lockstep_predictor, stack_key
+from pgnn.modules.networks import MLP
+from pgnn.sim.lockstep import per_model
+
+RUNS = {
+    "pgnn0": ("seed=0",),
+    "pgnn1": ("seed=1",),
+    "ffnn": ("model=ffnn", "seed=2"),
+    "projected": ("model=projected", "seed=0"),
+    "residual": ("model=residual", "seed=0"),
+    "rigid_body": ("model=rigid_body",),
+    "constant": ("model=constant",),
+}
+STACKED = {"pgnn0", "pgnn1", "ffnn", "projected"}
+# Stacked networks: one batched float32 product per layer for all members, whose kernel rounds
+# differently from the unbatched one of a run alone (~1e-7 relative per layer); the closed loop
+# amplifies it (these one-epoch runs diverge). Measured: at most 1.5e-6 relative on any number.
+STACKED_RTOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, data_dir) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("lockstep") / "sweep"
+    for name, overrides in RUNS.items():
+        cfg = make_cfg(root / name, data_dir, *overrides, "trainer.max_epochs=1", "trainer.compile=false")
+        training.train(cfg)
+        task = copy.deepcopy(cfg)
+        with open_dict(task):
+            del task["hydra"]
+        (root / name / ".hydra").mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(task, root / name / ".hydra" / "config.yaml")
+    return root
+
+
+@pytest.fixture(scope="module")
+def both(sweep) -> tuple[dict, dict]:
+    dirs = [sweep / name for name in RUNS]
+    alone = {d.name: rollout_runs.evaluate_run(d, trajectories=2) for d in dirs}
+    together = {d.name: r for d, r in rollout_runs.evaluate_runs(dirs, trajectories=2)}
+    return alone, together
+
+
+def _flat(obj, path=""):
+    if isinstance(obj, dict):
+        return [item for k, v in obj.items() for item in _flat(v, f"{path}/{k}")]
+    if isinstance(obj, list):
+        return [item for i, v in enumerate(obj) for item in _flat(v, f"{path}/{i}")]
+    return [(path, obj)]
+
+
+def _without_wall_time(rollouts: dict) -> list:
+    return _flat({k: v for k, v in rollouts.items() if k != "wall_time_s"})
+
+
+def test_lockstep_scores_equal_each_run_alone(both, sweep):
+    alone, together = both
+    assert set(together) == set(RUNS)
+    for name in RUNS:
+        a, b = _without_wall_time(alone[name]), _without_wall_time(together[name])
+        assert [k for k, _ in a] == [k for k, _ in b], name
+        assert alone[name]["n_trajectories"] == 2 == together[name]["n_trajectories"]
+        if name not in STACKED:  # called on its own rows, as alone: bitwise
+            assert a == b, name
+            continue
+        for (key, x), (_, y) in zip(a, b, strict=True):
+            if isinstance(x, float) and isinstance(y, float):
+                assert y == pytest.approx(x, rel=STACKED_RTOL, abs=1e-12), (name, key)
+            else:
+                assert x == y, (name, key)  # indices, blow-up steps, divergence flags, None
+    # what is on disk is the lockstep's
+    assert json.loads((sweep / "pgnn0" / "rollouts.json").read_text()) == json.loads(json.dumps(together["pgnn0"]))
+
+
+def test_networks_of_one_architecture_share_a_stack(sweep):
+    from pgnn.modules.dynamics_module import DynamicsModule
+    from pgnn.run_dir import RunDir
+
+    nets = {}
+    for name in ("pgnn0", "ffnn", "projected", "residual"):
+        run = RunDir(sweep / name)
+        nets[name] = DynamicsModule.load(str(run.checkpoint_file(run.read_results())))
+    assert isinstance(nets["pgnn0"].net, MLP)
+    assert stack_key(nets["pgnn0"]) == stack_key(nets["ffnn"]) != stack_key(nets["projected"])
+    assert stack_key(nets["residual"]) is None  # its prior is MuJoCo's per state: called on its rows
+
+
+def test_a_stacked_row_is_its_own_model(sweep):
+    """One stacked call on rows of several members: each row as its model's ``DynamicsModule.predict``."""
+    from pgnn.modules.dynamics_module import DynamicsModule
+    from pgnn.modules.predictors import network_predictor
+    from pgnn.run_dir import RunDir
+    from pgnn.sim import build_scene
+
+    names = ("pgnn0", "pgnn1", "ffnn")
+    nets = [DynamicsModule.load(str(RunDir(sweep / n).checkpoint_file(RunDir(sweep / n).read_results()))) for n in names]
+    scene = build_scene(RunDir(sweep / "pgnn0").load_config().scenario.envs.flat_horizontal)
+    rng = np.random.default_rng(0)
+    b = 9
+    q, qd, tau = (rng.normal(size=(b, 7)) for _ in range(3))
+    u, phi = np.tile([0.0, 0.0, 1.0], (b, 1)), (rng.random(b) > 0.5).astype(float)
+    contact = {"jc": rng.normal(size=(b, 3, 7)), "minv_a": rng.normal(size=(b, 7)), "jdot_qd": rng.normal(size=(b, 3))}
+    models = np.array([2, 0, 1, 0, 2, 2, 1, 0, 0])
+    stacked = lockstep_predictor(nets, scene)(q, qd, tau, u, phi, **contact, models=models, groups=models)
+    one_by_one = per_model([network_predictor(n, scene) for n in nets])(
+        q, qd, tau, u, phi, **contact, models=models, groups=models
+    )
+    np.testing.assert_allclose(stacked, one_by_one, rtol=1e-5, atol=1e-5 * np.abs(one_by_one).max())
