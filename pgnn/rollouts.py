@@ -7,7 +7,7 @@ the run's own config: the data module it was tested with (same datasets, same te
 trajectories) and its model (the checkpoint of a network; a baseline refitted as it was scored).
 The scores go to ``<run dir>/rollouts.json``; a run whose rollouts.json already holds the same
 checkpoint, config and settings is skipped. The runs of one test set (env, dataset and test
-trajectories) are rolled out together, in lockstep (``pgnn.rollout_runs.evaluate_runs``: one model
+trajectories) are rolled out together, in lockstep (``pgnn.training.rollouts.evaluate_runs``: one model
 call per simulation step for all of them). ``--workers N`` splits the runs into N chunks, each
 rolled out in lockstep in a spawned process of one torch thread. ``python -m pgnn.report`` shows the scores as its
 "Closed-loop rollouts" table.
@@ -27,8 +27,8 @@ import torch
 
 from pgnn.errors import ConfigError
 from pgnn.reporting.collect import Run
-from pgnn.rollout_runs import evaluate_run, evaluate_runs, pooled_mean, settings
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
+from pgnn.training.rollouts import evaluate_run, evaluate_runs, pooled_mean, settings
 
 __all__ = ["evaluate_run", "evaluate_runs", "find_runs", "main", "pooled_mean", "settings"]
 

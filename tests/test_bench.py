@@ -44,7 +44,12 @@ def test_quick_benchmark_writes_every_figure(tmp_path):
     for row in ensemble["runs"].values():
         assert row["member_samples_per_s"] > 0 and row["ratio_vs_bare"] > 0
         assert row["training_step"] == "compiled" or row["fallback_reason"]
+    rolled = result["rollouts"]
+    assert rolled["runs"] == 2 and rolled["trajectories"] == 1
+    assert rolled["single_runs_per_s"] > 0 and rolled["lockstep_runs_per_s"] > 0 and rolled["speedup"] > 0
+    assert rolled["max_relative_difference"] < 1e-4  # lockstep scores each run as alone (float32 rounding)
     assert "pgnn" in done.stdout and "mj_step" in done.stdout and "speed-up" in done.stdout
+    assert "in lockstep" in done.stdout
     assert "K = 3 members" in done.stdout
 
 

@@ -1,4 +1,4 @@
-"""Runs rolled out in lockstep (``pgnn.rollout_runs.evaluate_runs``) score what each run scores alone.
+"""Runs rolled out in lockstep (``pgnn.training.rollouts.evaluate_runs``) score what each run scores alone.
 
 The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only
 (the path ``python -m pgnn.rollouts`` took before lockstep). Six tiny runs of one env
@@ -18,10 +18,11 @@ import pytest
 from helpers.configs import make_cfg
 from omegaconf import OmegaConf, open_dict
 
-from pgnn import rollout_runs, training
+from pgnn import training
 from pgnn.modules.lockstep import lockstep_predictor, stack_key
 from pgnn.modules.networks import MLP
 from pgnn.sim.lockstep import per_model
+from pgnn.training import rollouts
 
 RUNS = {
     "pgnn0": ("seed=0",),
@@ -56,8 +57,8 @@ def sweep(tmp_path_factory, data_dir) -> pathlib.Path:
 @pytest.fixture(scope="module")
 def both(sweep) -> tuple[dict, dict]:
     dirs = [sweep / name for name in RUNS]
-    alone = {d.name: rollout_runs.evaluate_run(d, trajectories=2) for d in dirs}
-    together = {d.name: r for d, r in rollout_runs.evaluate_runs(dirs, trajectories=2)}
+    alone = {d.name: rollouts.evaluate_run(d, trajectories=2) for d in dirs}
+    together = {d.name: r for d, r in rollouts.evaluate_runs(dirs, trajectories=2)}
     return alone, together
 
 
@@ -113,7 +114,9 @@ def test_a_stacked_row_is_its_own_model(sweep):
     from pgnn.sim import build_scene
 
     names = ("pgnn0", "pgnn1", "ffnn")
-    nets = [DynamicsModule.load(str(RunDir(sweep / n).checkpoint_file(RunDir(sweep / n).read_results()))) for n in names]
+    nets = [
+        DynamicsModule.load(str(RunDir(sweep / n).checkpoint_file(RunDir(sweep / n).read_results()))) for n in names
+    ]
     scene = build_scene(RunDir(sweep / "pgnn0").load_config().scenario.envs.flat_horizontal)
     rng = np.random.default_rng(0)
     b = 9

@@ -49,7 +49,7 @@ def train_runs(overrides: list[str], *, runs: int, output_dir: pathlib.Path) -> 
 def compare(overrides: list[str], *, runs: int, trajectories: int, output_dir: pathlib.Path) -> dict:
     """``{runs, trajectories, single_runs_per_s, lockstep_runs_per_s, speedup, single_s, lockstep_s,
     max_relative_difference}``."""
-    from pgnn.rollouts import evaluate_run, evaluate_runs
+    from pgnn.training.rollouts import evaluate_run, evaluate_runs
 
     dirs = train_runs(overrides, runs=runs, output_dir=output_dir)
     threads = torch.get_num_threads()

@@ -111,25 +111,8 @@ def evaluate_models(
         env_cfg=env_cfg,
         references=[ref for _ in range(n_models) for ref in references],
     )
-    # open loop: the start points of model m on reference r form group m * n_refs + r
-    per_ref = [open_loop_starts(ref, horizons, stride) for ref in references]
-    sorted_horizons = per_ref[0][0] if per_ref else sorted({int(n) for n in horizons})
-    parts = [
-        OpenLoopStart.of(ref, starts, sorted_horizons[-1]) for ref, (_, starts) in zip(references, per_ref, strict=True)
-    ]
-    start = OpenLoopStart.concatenate([p for _ in range(n_models) for p in parts])
-    row_group = np.concatenate([np.full(g.stop - g.start, i) for i, g in enumerate(start.groups)] or [np.zeros(0)])
-    row_group = row_group.astype(np.int64)
-    errors = (
-        open_loop_rows(
-            call=_row_call(predict, row_group // n_refs, row_group),
-            scene=scene,
-            env_cfg=env_cfg,
-            start=start,
-            horizons=sorted_horizons,
-        )
-        if n_refs
-        else []
+    errors = _open_loops(
+        predict, n_models, scene=scene, env_cfg=env_cfg, references=references, horizons=horizons, stride=stride
     )
     return [
         report(
@@ -144,6 +127,22 @@ def evaluate_models(
         )
         for m in range(n_models)
     ]
+
+
+def _open_loops(predict: RowsPredict, n_models: int, *, scene, env_cfg, references, horizons, stride) -> list[dict]:
+    """``open_loop_error`` of every model on every reference, one open loop: errors[m * n_refs + r]."""
+    n_refs = len(references)
+    if not n_refs:
+        return []
+    # the start points of model m on reference r form group m * n_refs + r
+    per_ref = [open_loop_starts(ref, horizons, stride) for ref in references]
+    sorted_horizons = per_ref[0][0]
+    longest = sorted_horizons[-1]
+    parts = [OpenLoopStart.of(ref, starts, longest) for ref, (_, starts) in zip(references, per_ref, strict=True)]
+    start = OpenLoopStart.concatenate([p for _ in range(n_models) for p in parts])
+    row_group = np.concatenate([np.full(g.stop - g.start, i, dtype=np.int64) for i, g in enumerate(start.groups)])
+    call = _row_call(predict, row_group // n_refs, row_group)
+    return open_loop_rows(call=call, scene=scene, env_cfg=env_cfg, start=start, horizons=sorted_horizons)
 
 
 def _row_call(predict: RowsPredict, row_model: np.ndarray, row_group: np.ndarray):

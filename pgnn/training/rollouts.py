@@ -36,8 +36,7 @@ from pgnn.sim.evaluation import evaluate_model
 from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE
 from pgnn.sim.lockstep import evaluate_models
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
-from pgnn.training import build_datamodule
-from pgnn.training.build import model_prior
+from pgnn.training.build import build_datamodule, model_prior
 
 _EVAL = {"horizons": OPEN_LOOP_HORIZONS, "stride": OPEN_LOOP_STRIDE, "threshold": DIVERGENCE_THRESHOLD}
 
