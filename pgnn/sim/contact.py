@@ -56,13 +56,14 @@ def record_contact(
     out["tip_pos"][j] = data.site_xpos[scene.tip_site]
     point = None
     # by index: ending an iteration over data.contact raises inside the bindings, ~65 us per call without contact
+    # (each attribute of a contact is a fresh binding call: the geom pair is read once)
     for i in range(data.ncon):
         c = data.contact[i]
-        pair = {int(c.geom[0]), int(c.geom[1])}
-        if pair != {scene.tip_geom, scene.plane_geom}:
+        g0, g1 = c.geom.tolist()
+        if {g0, g1} != {scene.tip_geom, scene.plane_geom}:
             continue
         normal = c.frame[:3]  # MuJoCo: points from geom[0] to geom[1]
-        out["u"][j] = normal if c.geom[0] == scene.plane_geom else -normal
+        out["u"][j] = normal if g0 == scene.plane_geom else -normal
         point = c.pos.copy()
         break
     if point is None and tolerance > 0:

@@ -224,11 +224,7 @@ def _simulate(
     tolerance = float(env_cfg.phi.tolerance)
     q_ref, qd_ref, qdd_ref = reference
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
-    # the step index of each sample: every substeps-th step of the circle, from t = 0
-    rows = np.flatnonzero((steps >= 0) & (steps < n_samples * substeps) & (steps % substeps == 0))
-    sample_of_step = np.full(len(steps), -1)
-    sample_of_step[rows] = np.arange(n_samples)
-
+    rows, sample_of_step = _sample_schedule(steps, substeps, n_samples)
     data = mujoco.MjData(model)
     data.qpos[:] = q_start
     data.qvel[:] = qd_ref[0]
@@ -263,6 +259,15 @@ def _simulate(
         if j >= 0:
             out["qdd_true"][j] = qacc  # forward dynamics at the recorded (q, qd, tau)
     return out, saturated, q_stream, rows
+
+
+def _sample_schedule(steps: np.ndarray, substeps: int, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """The step index of each sample (every ``substeps``-th step of the circle, from t = 0), and for
+    every step the sample it records (-1: none)."""
+    rows = np.flatnonzero((steps >= 0) & (steps < n_samples * substeps) & (steps % substeps == 0))
+    sample_of_step = np.full(len(steps), -1)
+    sample_of_step[rows] = np.arange(n_samples)
+    return rows, sample_of_step
 
 
 def _observe(scene: Scene, env_cfg, circle: Circle, out: dict, *, q_stream: np.ndarray, rows: np.ndarray) -> None:
