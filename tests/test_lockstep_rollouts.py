@@ -33,6 +33,7 @@ RUNS = {
     "rigid_body": ("model=rigid_body",),
     "constant": ("model=constant",),
 }
+TWO_TEST_TRAJECTORIES = ("data.test_fraction=0.2",)  # 2 of the tiny env's 10: rows of several references per model
 STACKED = {"pgnn0", "pgnn1", "ffnn", "projected"}
 # Stacked networks: one batched float32 product per layer for all members, whose kernel rounds
 # differently from the unbatched one of a run alone (~1e-7 relative per layer); the closed loop
@@ -44,7 +45,9 @@ STACKED_RTOL = 1e-4
 def sweep(tmp_path_factory, data_dir) -> pathlib.Path:
     root = tmp_path_factory.mktemp("lockstep") / "sweep"
     for name, overrides in RUNS.items():
-        cfg = make_cfg(root / name, data_dir, *overrides, "trainer.max_epochs=1", "trainer.compile=false")
+        cfg = make_cfg(
+            root / name, data_dir, *overrides, *TWO_TEST_TRAJECTORIES, "trainer.max_epochs=1", "trainer.compile=false"
+        )
         training.train(cfg)
         task = copy.deepcopy(cfg)
         with open_dict(task):
