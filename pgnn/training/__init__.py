@@ -4,7 +4,9 @@ Rooms: ``checks`` (every setting validated once, before any data or directory), 
 hash, group key, run id), ``job`` (planning a job, claiming its directory, cleaning up a failed start),
 ``build`` (``build(cfg)``: the module and data module for your own training script; a group's data
 module, module, callbacks, trainer), ``group`` (training a group of members),
-``record`` (results.json and the loggers' test scores), ``logs`` (what training says in the log).
+``record`` (results.json and the loggers' test scores), ``logs`` (what training says in the log),
+``control`` (the control metrics of a trained group), ``rollouts`` (trained runs rolled out in the
+controller, one alone or a sweep's in lockstep: what ``python -m pgnn.rollouts`` runs).
 """
 
 from pgnn.training.build import build, build_datamodule
