@@ -1,7 +1,8 @@
-"""Runs rolled out in lockstep (``pgnn.training.rollouts.evaluate_runs``) score what each run scores alone.
+"""Runs rolled out in lockstep (``pgnn.training.rollouts.evaluate_runs``) score bitwise what each run scores alone.
 
-The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only
-(the path ``python -m pgnn.rollouts`` took before lockstep). Six tiny runs of one env
+The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only,
+so a row given to the wrong model, reference or start point shows; the stacked networks' forward
+is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Six tiny runs of one env
 (helpers.configs.TINY_ENV, one epoch): two PGNN seeds and an FFNN (one stack of three members), a
 projected model (a stack of its own), a residual model (its rigid-body prior in the loop) and two
 baselines (rigid_body, constant).
@@ -10,6 +11,7 @@ baselines (rigid_body, constant).
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import pathlib
 
@@ -34,11 +36,6 @@ RUNS = {
     "constant": ("model=constant",),
 }
 TWO_TEST_TRAJECTORIES = ("data.test_fraction=0.2",)  # 2 of the tiny env's 10: rows of several references per model
-STACKED = {"pgnn0", "pgnn1", "ffnn", "projected"}
-# Stacked networks: one batched float32 product per layer for all members, whose kernel rounds
-# differently from the unbatched one of a run alone (~1e-7 relative per layer); the closed loop
-# amplifies it (these one-epoch runs diverge). Measured: at most 1.5e-6 relative on any number.
-STACKED_RTOL = 1e-4
 
 
 @pytest.fixture(scope="module")
@@ -84,14 +81,7 @@ def test_lockstep_scores_equal_each_run_alone(both, sweep):
         a, b = _without_wall_time(alone[name]), _without_wall_time(together[name])
         assert [k for k, _ in a] == [k for k, _ in b], name
         assert alone[name]["n_trajectories"] == 2 == together[name]["n_trajectories"]
-        if name not in STACKED:  # called on its own rows, as alone: bitwise
-            assert a == b, name
-            continue
-        for (key, x), (_, y) in zip(a, b, strict=True):
-            if isinstance(x, float) and isinstance(y, float):
-                assert y == pytest.approx(x, rel=STACKED_RTOL, abs=1e-12), (name, key)
-            else:
-                assert x == y, (name, key)  # indices, blow-up steps, divergence flags, None
+        assert a == b, name  # bitwise: a row's q̈ does not depend on the rows beside it
     # what is on disk is the lockstep's
     assert json.loads((sweep / "pgnn0" / "rollouts.json").read_text()) == json.loads(json.dumps(together["pgnn0"]))
 
@@ -132,3 +122,28 @@ def test_a_stacked_row_is_its_own_model(sweep):
         q, qd, tau, u, phi, **contact, models=models, groups=models
     )
     np.testing.assert_allclose(stacked, one_by_one, rtol=1e-5, atol=1e-5 * np.abs(one_by_one).max())
+
+
+def test_a_stacked_row_does_not_depend_on_the_rows_beside_it():
+    """Each row of ``row_exact_forward`` equals that row alone in a stack of its member alone, bitwise."""
+    import torch
+
+    from pgnn.modules.lockstep import row_exact_forward
+
+    gen = torch.Generator().manual_seed(0)
+    widths = (25, 21, 21, 7)
+    k, b = 5, 9
+    params = []
+    for n_in, n_out in itertools.pairwise(widths):
+        params += [torch.randn(k, n_in, n_out, generator=gen), torch.randn(k, 1, n_out, generator=gen)]
+    x = torch.randn(k, b, widths[0], generator=gen)
+    together = row_exact_forward(params, x)
+    for m in range(k):
+        member = [p[m : m + 1] for p in params]
+        for r in range(b):
+            assert torch.equal(row_exact_forward(member, x[m : m + 1, r : r + 1])[0, 0], together[m, r])
+    relu = x
+    for i in range(0, len(params), 2):  # the same function as the batched product (torch.baddbmm)
+        relu = torch.baddbmm(params[i + 1], relu, params[i])
+        relu = torch.relu(relu) if i + 2 < len(params) else relu
+    torch.testing.assert_close(together, relu, rtol=1e-5, atol=1e-4)

@@ -2,15 +2,21 @@
 
 Plain networks (``model=ffnn``, ``pgnn``, ``projected``: an ``MLP`` behind the normaliser, projected
 or not) of equal layer widths and precision become the members of one ``StackedMLP``; a simulation
-step evaluates every row of all of them in one ``stacked_forward`` call (each row by its own
+step evaluates every row of all of them in one call (``row_exact_forward``) (each row by its own
 model's member, with its model's normaliser), then projects the projected models' rows as
 ``DynamicsModule.predict`` does. Every other model (a structured one, whose rigid-body prior is
 MuJoCo work per state anyway, or a baseline) is called on its own rows, as alone.
 
-A stacked member computes in the same precision and order as ``DynamicsModule.predict``, but a
-batched matrix product may round differently from the unbatched one (float32: ~1e-7 relative per
-layer; torch's kernels depend on the shapes), so stacked rollouts equal lone ones to float32 rounding,
-not bitwise; tests/test_lockstep_rollouts.py checks how far.
+A row's q̈ must not depend on which other rows share the call: otherwise a run's rollouts would
+depend on the sweep it was rolled out with (a diverging rollout amplifies any rounding difference,
+and 40 one-epoch runs rolled out with a batched product differed from each alone by a relative
+3,551.6 on some score). torch's matrix products do not promise that (``baddbmm`` of 40 members and of one
+round differently at a few rows per member, and both differ from ``nn.Linear``), so the stack
+evaluates each layer as a product and a sum over the input dimension (``row_exact_forward``), which
+adds every row's terms in one fixed order whatever the number of members and rows. A lone run
+(``pgnn.training.rollouts.evaluate_run``) is the same stack with one member, so rolling out in
+lockstep and alone give bitwise the same rollouts.json (tests/test_lockstep_rollouts.py); both
+equal ``DynamicsModule.predict`` to float32 rounding.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from pgnn.modules import losses
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.networks import MLP
 from pgnn.modules.predictors import network_predictor
-from pgnn.modules.stacked import StackedMLP, stacked_forward
+from pgnn.modules.stacked import StackedMLP
 from pgnn.sim import Scene
 from pgnn.sim.harness import Predict
 from pgnn.sim.lockstep import RowsPredict
@@ -56,7 +62,7 @@ class _Stack:
         index = (torch.from_numpy(member), torch.from_numpy(slot))
         padded[index] = x
         h = (padded - self.stats["x_mean"]) / self.stats["x_std"]  # Normaliser.normalise_x, per member
-        y = stacked_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
+        y = row_exact_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
         qdd = y[index]
         if self.projection is not None:
             qdd = self._project(qdd, *(_tensor(a, self.dtype) for a in (u, phi, jc, minv_a, jdot_qd)))
@@ -72,6 +78,22 @@ class _Stack:
         return losses.project_onto_contact(
             qdd=qdd, u=u, jc=jc, phi=phi, direction=direction, jdot_qd=jdot_qd if self.second_order else None
         )
+
+
+def row_exact_forward(params: Sequence[Tensor], x: Tensor) -> Tensor:
+    """``stacked_forward`` with each output a fixed-order sum: a row's result is independent of the others.
+
+    ``params``: ``[weight0 (K, in, out), bias0 (K, 1, out), ...]``; ``x``: (K, B, in). Each layer is
+    ``(x[..., None] * W[:, None]).sum(-2) + b`` (ReLU between layers), the same function as the
+    batched product but added up in the same order for any K and B.
+    """
+    h = x
+    n_layers = len(params) // 2
+    for i in range(n_layers):
+        h = (h.unsqueeze(-1) * params[2 * i].unsqueeze(1)).sum(-2) + params[2 * i + 1]
+        if i < n_layers - 1:
+            h = torch.relu(h)
+    return h
 
 
 def _tensor(a: np.ndarray, dtype: torch.dtype) -> Tensor:

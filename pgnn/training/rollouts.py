@@ -28,11 +28,10 @@ from pgnn.data.dataset import config_hash
 from pgnn.errors import ConfigError
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.lockstep import lockstep_predictor
-from pgnn.modules.predictors import baseline_predict, network_predictor
+from pgnn.modules.predictors import baseline_predict
 from pgnn.results import ROLLOUTS_FORMAT_VERSION
 from pgnn.run_dir import RunDir
 from pgnn.sim import build_scene
-from pgnn.sim.evaluation import evaluate_model
 from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE
 from pgnn.sim.lockstep import evaluate_models
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
@@ -125,6 +124,9 @@ def _run_datamodule(run: RunDir, cfg: DictConfig, results: dict) -> ContactDataM
 def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> dict:
     """Roll the run's model out alone on its test trajectories and write ``<run dir>/rollouts.json``.
 
+    The lockstep of one run (``evaluate_runs``): what it writes is bitwise what the run gets rolled
+    out with any others (``pgnn.modules.lockstep``).
+
     Args:
         run_dir: A run directory (``pgnn.rollouts.find_runs``).
         trajectories: The first N test trajectories of each test env; None: all of them.
@@ -136,16 +138,10 @@ def evaluate_run(run_dir: pathlib.Path, *, trajectories: int | None = None) -> d
         ConfigError: a missing checkpoint, an unknown baseline, data that are not the run's (another
             dataset hash, or samples this env config does not reproduce).
     """
-    started = time.perf_counter()
-    run = _load(run_dir)
-    per_env = {}
-    for env in run.cfg.scenario.test:
-        scene = build_scene(run.datamodule.envs[env])
-        model = run.model(env)
-        predict = network_predictor(model, scene) if isinstance(model, DynamicsModule) else model
-        _, _, chosen = run.test_set(env, trajectories)
-        per_env[env] = evaluate_model(predict=predict, **_test_inputs(run, env, chosen), scene=scene, **_EVAL)
-    return _write(run, per_env, trajectories, time.perf_counter() - started)
+    [(_, outcome)] = list(evaluate_runs([run_dir], trajectories=trajectories))
+    if isinstance(outcome, ConfigError):
+        raise outcome
+    return outcome
 
 
 def _test_inputs(run: _Run, env: str, chosen: Sequence[int]) -> dict:
