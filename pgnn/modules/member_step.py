@@ -314,7 +314,7 @@ def scanned_steps(
         terms = member_step(
             new_params, avgs, avg_sqs, new_steps, hyper, batch, settings, y_mean, y_std, variants, stats
         )
-        return mine, {key: value.clone() for key, value in terms.items()}  # a scan's outputs may not alias
+        return mine, terms
 
     final, terms = scan(body, carry, xs)
     for target, value in zip(carry, final, strict=True):
