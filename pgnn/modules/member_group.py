@@ -38,7 +38,6 @@ from pgnn.modules.member_step import TERMS, MemberStep
 from pgnn.modules.networks import member_net
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.stacked import StackedMLP
-from pgnn.modules.step_chunks import step_chunks
 from pgnn.modules.structure import EXTRA_PARAMETERS, STRUCTURES
 
 # The member step is the optimiser (configure_optimizers returns None on purpose): Lightning's notice says nothing.
@@ -275,31 +274,25 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         """The member step on each ``batch_size`` slice of ``block``: each term ``(steps, members)``, the slices' sizes.
 
         ``state`` is the stepped members' parameters, Adam moments and step counts (updated in place).
-        The slices are stepped ``STEPS_PER_CALL`` at a time (``step_chunks``); a probe before its step.
         """
         params = state[0]
         hyper = self._hyper_tensor()
         y_mean, y_std = self.normaliser.y_mean, self.normaliser.y_std
         variants, stats = self.settings.variants, self.normaliser.structure_stats()
-        rows, size = block["x"].shape[1], self.batch_size
-        probe_every = self.settings.probe_every if variants.penalty else None
         collected: dict[str, list[Tensor]] = {key: [] for key in TERMS}
-        done = self._steps_done
-        for first, n, probe in step_chunks(rows, size, done=done, probe_every=probe_every):
-            chunk = {key: value[:, first * size : (first + n) * size] for key, value in block.items()}
-            chunk_rho = None if rho is None else rho[first : first + n]
-            if probe:
-                self._steps_done = done + first + 1
-                batch = {key: value[:, :size].contiguous() for key, value in chunk.items()}
-                self._probe(params, batch, settings, chosen)  # the probe draws on no ρ
-            terms = self.step(
-                *state, hyper, chunk, settings, chunk_rho, y_mean, y_std, variants, stats, batch_size=size
-            )
+        sizes = []
+        for i, start in enumerate(range(0, block["x"].shape[1], self.batch_size)):
+            batch = {k: v[:, start : start + self.batch_size].contiguous() for k, v in block.items()}
+            n = batch["x"].shape[1]
+            step_settings = settings if rho is None else {**settings, "rho": rho[i]}
+            self._steps_done += 1
+            if variants.penalty and self._steps_done % self.settings.probe_every == 0:
+                self._probe(params, batch, step_settings, chosen)
+            terms = self.step(*state, hyper, batch, step_settings, y_mean, y_std, variants, stats, rows=n)
             for key in TERMS:
                 collected[key].append(terms[key])
-        sizes = [min(size, rows - start) for start in range(0, rows, size)]
-        self._steps_done = done + len(sizes)
-        return {key: torch.cat(values) for key, values in collected.items()}, sizes
+            sizes.append(n)
+        return {key: torch.stack(values) for key, values in collected.items()}, sizes
 
     def _lookback_draws(self, block_idx: int, n_steps: int) -> Tensor:
         """(steps, K) ReLoBRaLo's lookback draws of this block (``ReLoBRaLo.lookback_draws``), on the device."""

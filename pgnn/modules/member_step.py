@@ -1,7 +1,6 @@
 """One optimiser step of K stacked members: forward, loss, gradient and Adam, as one function.
 
-``member_step`` is the training step of every run: a single run is a group of one member;
-``member_steps`` takes it on consecutive minibatches, compiled as one ``scan`` (``scanned_steps``).
+``member_step`` is the training step of every run: a single run is a group of one member.
 It is written as tensor arithmetic (``torch.func.grad_and_value`` of the summed member losses,
 Adam as elementwise updates), so ``torch.compile`` turns it into one graph; where compiling is not
 possible the same function runs uncompiled (``MemberStep`` says why, once). Members never mix:
@@ -24,7 +23,6 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
-from torch._higher_order_ops.scan import scan
 from torch.func import grad_and_value
 
 from pgnn.modules import losses
@@ -235,102 +233,12 @@ def describe_failure(err: BaseException) -> str:
     return f"{type(root).__name__}: {text[0] if text else ''}".strip().rstrip(":")
 
 
-def member_steps(
-    params: list[Tensor],
-    exp_avgs: list[Tensor],
-    exp_avg_sqs: list[Tensor],
-    steps: Tensor,
-    hyper: Tensor,
-    block: dict[str, Tensor],
-    members: dict[str, Tensor],
-    rho: Tensor | None,
-    y_mean: Tensor,
-    y_std: Tensor,
-    variants: Variants,
-    stats: dict | None = None,
-    *,
-    batch_size: int,
-) -> dict[str, Tensor]:
-    """``member_step`` on each consecutive ``batch_size`` slice of ``block`` in turn: ``(steps, K)`` loss terms.
-
-    The same steps, in the same order, as calling ``member_step`` once per slice (the last slice may
-    be shorter): the uncompiled path, and the reference of the compiled one (``scanned_steps``).
-    ``rho``: ``(steps, K)`` ReLoBRaLo's lookback draws, one row per step (None without ReLoBRaLo
-    members). The other arguments are ``member_step``'s, ``block`` being ``(K, rows, ...)``.
-    """
-    collected: dict[str, list[Tensor]] = {key: [] for key in TERMS}
-    for i, start in enumerate(range(0, block["x"].shape[1], batch_size)):
-        batch = {key: value[:, start : start + batch_size].contiguous() for key, value in block.items()}
-        step_members = members if rho is None else {**members, "rho": rho[i]}
-        terms = member_step(
-            params, exp_avgs, exp_avg_sqs, steps, hyper, batch, step_members, y_mean, y_std, variants, stats
-        )
-        for key in TERMS:
-            collected[key].append(terms[key])
-    return {key: torch.stack(values) for key, values in collected.items()}
-
-
-# the settings a step changes (λ, ReLoBRaLo's weights): carried from step to step by the scan
-STATE = ("lambda_imp", "mse_weight", "relobralo_weights", "relobralo_last", "relobralo_first")
-
-
-def scanned_steps(
-    params: list[Tensor],
-    exp_avgs: list[Tensor],
-    exp_avg_sqs: list[Tensor],
-    steps: Tensor,
-    hyper: Tensor,
-    block: dict[str, Tensor],
-    members: dict[str, Tensor],
-    rho: Tensor | None,
-    y_mean: Tensor,
-    y_std: Tensor,
-    variants: Variants,
-    stats: dict | None = None,
-    *,
-    batch_size: int,
-) -> dict[str, Tensor]:
-    """``member_steps`` of full minibatches as one ``torch._higher_order_ops.scan`` over them (what is compiled).
-
-    The scan's body is ``member_step`` on copies of the state it carries (parameters, Adam's moments
-    and steps, and the settings a step changes: ``STATE``), so the graph holds the step once, whatever
-    the number of steps; the final state is copied back in place.
-    """
-    k, n = block["x"].shape[0], block["x"].shape[1] // batch_size
-    xs = {key: value.reshape(k, n, batch_size, *value.shape[2:]).transpose(0, 1) for key, value in block.items()}
-    if rho is not None:
-        xs["rho"] = rho
-    state = [name for name in STATE if name in members]
-    carry = [*params, *exp_avgs, *exp_avg_sqs, steps, *(members[name] for name in state)]
-    p = len(params)
-
-    def body(carried: list[Tensor], x: dict[str, Tensor]) -> tuple[list[Tensor], dict[str, Tensor]]:
-        mine = [t.clone() for t in carried]  # the body may not change its inputs: it steps copies
-        settings = {**members, **dict(zip(state, mine[3 * p + 1 :], strict=True))}
-        if rho is not None:
-            settings["rho"] = x["rho"]
-        batch = {key: value for key, value in x.items() if key != "rho"}
-        new_params, avgs, avg_sqs, new_steps = mine[:p], mine[p : 2 * p], mine[2 * p : 3 * p], mine[3 * p]
-        terms = member_step(
-            new_params, avgs, avg_sqs, new_steps, hyper, batch, settings, y_mean, y_std, variants, stats
-        )
-        return mine, terms
-
-    final, terms = scan(body, carry, xs)
-    for target, value in zip(carry, final, strict=True):
-        target.copy_(value)
-    return terms
-
-
 class MemberStep:
-    """The member steps of a block: ``scanned_steps`` compiled (``torch.compile``, ``fullgraph``,
-    ``dynamic=False``) or, where that fails or is switched off, ``member_steps`` as it is.
+    """``member_step`` compiled (``torch.compile``, ``fullgraph``, ``dynamic=False``) or, where that
+    fails or is switched off, run as it is.
 
-    A call of full minibatches runs the compiled graph for its number of steps (one graph per
-    number: the group calls ``step_chunks.STEPS_PER_CALL`` steps at a time and single steps for
-    what is left over). A minibatch of another size (an epoch's short last one) runs uncompiled: a
-    graph for its shape would cost a compilation for one step an epoch. Both compute the same
-    arithmetic (the compiled one to float32 rounding).
+    A minibatch of another size (an epoch's short last one) runs uncompiled: a graph for its shape
+    would cost a compilation for one step an epoch. Both compute the same arithmetic.
 
     Args:
         compile: Try to compile; False runs the plain function.
@@ -341,11 +249,12 @@ class MemberStep:
         self.fallback_reason: str | None = None
         self.compile_seconds: float | None = None  # wall time of the first compiled call
         self._compiled: Callable | None = None
+        self._compiled_rows: int | None = None
         if compile:
             try:
                 config = torch._dynamo.config
                 config.recompile_limit = max(config.recompile_limit, _GRAPHS_PER_PROCESS)
-                self._compiled = torch.compile(scanned_steps, dynamic=False, fullgraph=True)
+                self._compiled = torch.compile(member_step, dynamic=False, fullgraph=True)
                 self.kind = "compiled"
             except Exception as err:  # e.g. torch.compile is not supported on this Python
                 self._fall_back(describe_failure(err))
@@ -359,19 +268,22 @@ class MemberStep:
             stacklevel=3,
         )
 
-    def __call__(self, *args, batch_size: int) -> dict[str, Tensor]:
-        """``member_steps(*args, batch_size=batch_size)``: ``(steps, K)`` loss terms of the block ``args[5]``."""
-        if self._compiled is not None and args[5]["x"].shape[1] % batch_size == 0:
-            first = self.compile_seconds is None
-            started = time.perf_counter()
-            try:  # no_grad: the in-place update is not differentiated (torch.func.grad ignores it)
-                with torch.no_grad():
-                    terms = self._compiled(*args, batch_size=batch_size)
-            except Exception as err:  # the backends' errors have no common base class; nothing was updated
-                self._fall_back(describe_failure(err))
-            else:
-                if first:
-                    self.compile_seconds = time.perf_counter() - started
-                return terms
+    def __call__(self, *args, rows: int) -> dict[str, Tensor]:
+        """``member_step(*args)``; ``rows`` is the minibatch size (the graph is compiled for the first one seen)."""
+        if self._compiled is not None:
+            if self._compiled_rows is None:
+                self._compiled_rows = rows
+            if rows == self._compiled_rows:
+                first = self.compile_seconds is None
+                started = time.perf_counter()
+                try:  # no_grad: the in-place update is not differentiated (torch.func.grad ignores it)
+                    with torch.no_grad():
+                        terms = self._compiled(*args)
+                except Exception as err:  # the backends' errors have no common base class; nothing was updated
+                    self._fall_back(describe_failure(err))
+                else:
+                    if first:
+                        self.compile_seconds = time.perf_counter() - started
+                    return terms
         with torch.no_grad():
-            return member_steps(*args, batch_size=batch_size)
+            return member_step(*args)
