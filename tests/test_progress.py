@@ -89,3 +89,18 @@ def test_a_module_without_compile_seconds_counts_the_whole_epoch(monkeypatch, ca
     clock.now += 40.0
     progress.on_train_epoch_end(trainer, module)
     assert "40 s/epoch" in caplog.records[-1].getMessage()
+
+
+def test_a_compiled_runs_first_epoch_line_names_its_compiling(tmp_path, data_dir, caplog):
+    """A real compiled run: epoch 1 compiled the step's graph, so its line says so; epoch 2 compiled nothing."""
+    from helpers.configs import run
+
+    caplog.set_level(logging.INFO, logger="pgnn.callbacks.progress")
+    results, objects = run(tmp_path / "run", data_dir, "trainer.max_epochs=2", "callbacks.early_stopping=null")
+    assert results["training_step"]["kind"] == "compiled"
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("epoch ")]
+    assert len(lines) == 2
+    assert "compiling took" in lines[0] and "compiling" not in lines[1]
+    module = objects["module"]
+    # the first compiled call's wall time (results.json) is part of what the line left out
+    assert module.compile_seconds >= results["training_step"]["compile_s"] > 0

@@ -361,6 +361,12 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         self._log_members(self.epoch_train_metrics()[0])
 
     @property
+    def compile_seconds(self) -> float:
+        """Seconds the training step has spent compiling so far (each graph's first call): the epoch line
+        (``pgnn.callbacks.progress``) leaves them out of the time per epoch."""
+        return self.step.compiling_seconds
+
+    @property
     def steps_per_epoch(self) -> int:
         return self._epoch_steps
 

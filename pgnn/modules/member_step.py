@@ -248,6 +248,8 @@ class MemberStep:
         self.kind = "eager"
         self.fallback_reason: str | None = None
         self.compile_seconds: float | None = None  # wall time of the first compiled call
+        self.compiling_seconds = 0.0  # wall time of every call that compiled a graph (a new group shape)
+        self._graphs: set[tuple] = set()
         self._compiled: Callable | None = None
         self._compiled_rows: int | None = None
         if compile:
@@ -275,6 +277,7 @@ class MemberStep:
                 self._compiled_rows = rows
             if rows == self._compiled_rows:
                 first = self.compile_seconds is None
+                graph = (tuple(args[5]["x"].shape), args[9])  # the minibatches' shape, the variants
                 started = time.perf_counter()
                 try:  # no_grad: the in-place update is not differentiated (torch.func.grad ignores it)
                     with torch.no_grad():
@@ -282,8 +285,12 @@ class MemberStep:
                 except Exception as err:  # the backends' errors have no common base class; nothing was updated
                     self._fall_back(describe_failure(err))
                 else:
+                    elapsed = time.perf_counter() - started
                     if first:
-                        self.compile_seconds = time.perf_counter() - started
+                        self.compile_seconds = elapsed
+                    if graph not in self._graphs:  # dynamic=False: a new shape is a new graph
+                        self._graphs.add(graph)
+                        self.compiling_seconds += elapsed
                     return terms
         with torch.no_grad():
             return member_step(*args)
