@@ -37,6 +37,9 @@ from pgnn.sim.lockstep import evaluate_models
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
 from pgnn.training.build import build_datamodule, model_prior
 
+# Runs rolled out in one lockstep at most: each holds its trajectories' states (about 2 MB a 10 s trajectory)
+# and an MjData per row; a sweep's larger test set goes in parts of this many (rows never mix: the same numbers).
+LOCKSTEP_RUNS = 64
 _EVAL = {"horizons": OPEN_LOOP_HORIZONS, "stride": OPEN_LOOP_STRIDE, "threshold": DIVERGENCE_THRESHOLD}
 
 
@@ -176,7 +179,8 @@ def evaluate_runs(
     for (env, _, chosen), members in groups.items():
         started = time.perf_counter()
         try:
-            reports = _evaluate_group(env, chosen, members)
+            parts = [members[i : i + LOCKSTEP_RUNS] for i in range(0, len(members), LOCKSTEP_RUNS)]
+            reports = [report for part in parts for report in _evaluate_group(env, chosen, part)]
         except ConfigError as err:
             reports = [err] * len(members)
         share = (time.perf_counter() - started) / len(members)
