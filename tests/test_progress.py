@@ -93,8 +93,10 @@ def test_a_module_without_compile_seconds_counts_the_whole_epoch(monkeypatch, ca
 
 def test_a_compiled_runs_first_epoch_line_names_its_compiling(tmp_path, data_dir, caplog):
     """A real compiled run: epoch 1 compiled the step's graph, so its line says so; epoch 2 compiled nothing."""
+    import torch
     from helpers.configs import run
 
+    torch._dynamo.reset()  # a graph another test compiled in this process would be reused, not compiled
     caplog.set_level(logging.INFO, logger="pgnn.callbacks.progress")
     results, objects = run(tmp_path / "run", data_dir, "trainer.max_epochs=2", "callbacks.early_stopping=null")
     assert results["training_step"]["kind"] == "compiled"
