@@ -107,6 +107,32 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, references,
         assert worst_recorded <= worst_run + 1e-9 and worst_run - worst_recorded < 0.2
 
 
+def test_a_dithered_trajectory_is_replayed_so_mujoco_through_the_harness_reproduces_it():
+    # excitation=dither: the recorded torques are the controller's plus a seeded dither. The reference
+    # re-simulation adds it again (without it the recorded data are not reproduced and the env is
+    # refused), and the closed loop replays it on the model, so MuJoCo's own dynamics follow the
+    # recorded path (an independent mj_step loop: rollout()).
+    env = compose_generate(
+        "env=flat_vertical", "regime=fast", "excitation=dither", "env.n_trajectories=1", "env.sim.settle_s=0.5"
+    ).env
+    scene = build_scene(env)
+    (circle,) = sample_circles(env.circle, plane=scene.plane, n_trajectories=1, seed=int(env.seed))
+    q_way, q_start = plan_joint_path(scene, circle, env)
+    recorded = rollout(scene, circle, env, q_waypoints=q_way, q_start=q_start)[0]
+    ref = reference_trajectory(scene=scene, env_cfg=env, circle=circle, recorded=recorded)
+    assert ref.dither is not None and ref.dither.shape == ref.tau.shape and np.abs(ref.dither).max() > 0
+    rows = np.arange(len(recorded["t"])) * ref.substeps
+    (run,) = closed_loop(predict=mujoco_predictor(scene), scene=scene, env_cfg=env, references=[ref])
+    np.testing.assert_allclose(run.q[rows], recorded["q_true"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.tau[rows], recorded["tau_true"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run.tip[rows], recorded["tip_pos"], rtol=0, atol=1e-12)
+    # the dither is not negligible at these tolerances: the same loop without it leaves the recorded path
+    (undithered,) = closed_loop(
+        predict=mujoco_predictor(scene), scene=scene, env_cfg=env, references=[dataclasses.replace(ref, dither=None)]
+    )
+    assert np.abs(undithered.q[rows] - recorded["q_true"]).max() > 1e-6
+
+
 def test_contact_inputs_and_tip_heights_at_the_models_own_states(world, references):
     """A biased model leaves MuJoCo's path; what the harness hands it is still MuJoCo's geometry at its own state."""
     env, scene, *_ = world

@@ -105,3 +105,16 @@ def apply_into(tau: np.ndarray, dither: np.ndarray, lower: np.ndarray, upper: np
     np.maximum(wanted, lower, out=tau)
     np.minimum(tau, upper, out=tau)
     return bool(np.count_nonzero(np.not_equal(tau, wanted, out=mask)))
+
+
+class DitherAdder:
+    """Adds a dither to a torque in place, clipped to the motor limits (``apply_into``): what the generation
+    does at every step, and what a re-simulation (``pgnn.sim.reference``) and a rollout replay."""
+
+    def __init__(self, torque_limits: np.ndarray) -> None:
+        self.lower, self.upper = -torque_limits, np.array(torque_limits, dtype=float)
+        self.scratch = (np.empty(len(torque_limits)), np.empty(len(torque_limits), dtype=bool))
+
+    def add(self, tau: np.ndarray, dither: np.ndarray) -> bool:
+        """``tau`` (nv,) becomes clip(tau + dither) (``dither`` (nv,) N m); whether it clipped."""
+        return apply_into(tau, dither, self.lower, self.upper, self.scratch)

@@ -4,9 +4,11 @@ The dataset holds samples at ``record_hz`` only, while the controller and the to
 at every simulation step. Each test trajectory is therefore simulated once more by MuJoCo
 (``mj_step1``/``mj_step2``, exactly as ``rollout``) from its recorded start, with its circle
 and joint path re-planned from the env config (``sample_circles`` and ``plan_joint_path``,
-deterministic in ``env.seed``); the re-simulation is checked against every recorded sample
-(``REPRODUCTION_ATOL``) and gives the reference at the simulation rate: states, applied
-torques and the tip path.
+deterministic in ``env.seed``), and with ``env.excitation`` its dither is added to the
+controller's torque again (``trajectory_dither``, as the generation added it); the re-simulation
+is checked against every recorded sample (``REPRODUCTION_ATOL``) and gives the reference at the
+simulation rate: states, applied torques, the tip path and the dither, which the closed-loop
+harness replays on a model so that the model and MuJoCo are driven by the same torques.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import numpy as np
 from pgnn.errors import ConfigError
 from pgnn.sim.circles import Circle
 from pgnn.sim.controller import ComputedTorque
-from pgnn.sim.rollout import plan_joint_path, step_counts
+from pgnn.sim.excitation import DitherAdder
+from pgnn.sim.rollout import plan_joint_path, settle_steps, simulation_steps, step_counts, trajectory_dither
 from pgnn.sim.scene import Scene
 from pgnn.sim.spline import periodic_cubic_spline
 
@@ -41,6 +44,8 @@ class ReferenceTrajectory:
         q, qd: (N + 1, 7) MuJoCo's state at steps 0..N (state k is at t = k h), rad and rad/s.
         tau: (N, 7) torque applied during step k, N m.
         tip: (N + 1, 3) cone-tip position at states 0..N, m.
+        dither: (N, 7) the dither added to the controller's torque at steps 0..N-1 (``env.excitation``),
+            N m, before the clipping to the motor limits; None without excitation.
     """
 
     index: int
@@ -53,6 +58,7 @@ class ReferenceTrajectory:
     qd: np.ndarray
     tau: np.ndarray
     tip: np.ndarray
+    dither: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -87,18 +93,37 @@ def reference_trajectory(
     n = n_samples * substeps
     q_d, qd_d, qdd_d = periodic_cubic_spline(q_way, period=period, times=np.arange(n) * h)
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
-    q, qd, tau, tip = _simulate(scene, controller, (q_d, qd_d, qdd_d), recorded=recorded)
+    dither = trajectory_dither(env_cfg, circle.index, steps=simulation_steps(env_cfg), timestep=h)
+    if dither is not None:  # the stream starts with the settling phase; step 0 is the first recorded sample
+        dither = dither[settle_steps(env_cfg) :][:n]
+    q, qd, tau, tip = _simulate(scene, controller, (q_d, qd_d, qdd_d), recorded=recorded, dither=dither)
     ours = {"q": q, "qd": qd, "tau": tau, "tip": tip}
     _check_reproduction(ours, recorded, rows=np.arange(n_samples) * substeps, index=circle.index, env_cfg=env_cfg)
     return ReferenceTrajectory(
-        index=circle.index, timestep=h, substeps=substeps, q_d=q_d, qd_d=qd_d, qdd_d=qdd_d, q=q, qd=qd, tau=tau, tip=tip
+        index=circle.index,
+        timestep=h,
+        substeps=substeps,
+        q_d=q_d,
+        qd_d=qd_d,
+        qdd_d=qdd_d,
+        q=q,
+        qd=qd,
+        tau=tau,
+        tip=tip,
+        dither=dither,
     )
 
 
 def _simulate(
-    scene: Scene, controller: ComputedTorque, joint_reference: tuple, *, recorded: Mapping[str, np.ndarray]
+    scene: Scene,
+    controller: ComputedTorque,
+    joint_reference: tuple,
+    *,
+    recorded: Mapping[str, np.ndarray],
+    dither: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``rollout``'s loop from the recorded state at t = 0 along (q_d, qd_d, qdd_d) of N steps: q, qd, tau, tip."""
+    """``rollout``'s loop from the recorded state at t = 0 along (q_d, qd_d, qdd_d) of N steps, the dither
+    (N, 7) added to the torque where given: q, qd, tau, tip."""
     model = scene.model
     q_d, qd_d, qdd_d = joint_reference
     n = len(q_d)
@@ -107,10 +132,13 @@ def _simulate(
     data.qvel[:] = recorded["qd_true"][0]
     q, qd, tip = np.empty((n + 1, model.nq)), np.empty((n + 1, model.nv)), np.empty((n + 1, 3))
     tau = np.empty((n, model.nu))
+    dithering = DitherAdder(scene.torque_limits) if dither is not None else None
     for k in range(n):
         mujoco.mj_step1(model, data)
         q[k], qd[k], tip[k] = data.qpos, data.qvel, data.site_xpos[scene.tip_site]
         tau[k], _ = controller(model, data, q_d[k], qd_d[k], qdd_d[k])
+        if dithering is not None:
+            dithering.add(tau[k], dither[k])
         data.ctrl[:] = tau[k]
         mujoco.mj_step2(model, data)
     mujoco.mj_kinematics(model, data)

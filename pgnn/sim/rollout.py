@@ -28,7 +28,7 @@ from pgnn.errors import ConfigError, IKError
 from pgnn.sim.circles import Circle, desired_tip_path
 from pgnn.sim.contact import ContactScratch, record_contact
 from pgnn.sim.controller import ComputedTorque
-from pgnn.sim.excitation import Excitation, apply_into, trajectory_rng
+from pgnn.sim.excitation import DitherAdder, Excitation, trajectory_rng
 from pgnn.sim.ik import IKSettings, solve_path, tip_pose
 from pgnn.sim.observation import Observation, measure
 from pgnn.sim.scene import Scene
@@ -87,6 +87,14 @@ def simulation_steps(env_cfg) -> np.ndarray:
     substeps, n_samples = step_counts(env_cfg.sim, float(env_cfg.period_s))
     margin = Observation.from_config(env_cfg.observation).margin_steps(float(env_cfg.sim.timestep))
     return np.arange(-settle_steps(env_cfg), n_samples * substeps + margin)
+
+
+def trajectory_dither(env_cfg, index: int, *, steps: np.ndarray, timestep: float) -> np.ndarray | None:
+    """Trajectory ``index``'s dither (``env.excitation``), one row per step of ``steps`` (``simulation_steps``),
+    N m; None without excitation. Seeded by ``env.seed`` and the index: the generation adds it, and
+    ``pgnn.sim.reference`` replays it."""
+    excitation = Excitation.from_env(env_cfg)
+    return excitation.torque(len(steps), timestep, trajectory_rng(env_cfg.seed, index))
 
 
 def plan_joint_path(scene: Scene, circle: Circle, env_cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -182,8 +190,7 @@ def rollout(
     steps = simulation_steps(env_cfg)
     times = steps * scene.model.opt.timestep
     reference = periodic_cubic_spline(q_waypoints, period=float(env_cfg.period_s), times=times)
-    excitation = Excitation.from_env(env_cfg)
-    dither = excitation.torque(len(steps), scene.model.opt.timestep, trajectory_rng(env_cfg.seed, circle.index))
+    dither = trajectory_dither(env_cfg, circle.index, steps=steps, timestep=scene.model.opt.timestep)
     out, saturated, q_stream, rows = _simulate(
         scene, env_cfg, steps, times, reference=reference, q_start=q_start, dither=dither
     )
@@ -237,14 +244,13 @@ def _simulate(
     # views into data's own buffers (bound once: an attribute of MjData builds a new view at every access)
     qpos, qvel, qacc, ctrl = data.qpos, data.qvel, data.qacc, data.ctrl
     tau = np.empty(model.nv)
-    lower, upper = -scene.torque_limits, np.array(scene.torque_limits, dtype=float)
-    dither_scratch = (np.empty(model.nv), np.empty(model.nv, dtype=bool))
+    dithering = DitherAdder(scene.torque_limits)
 
     for k, j in enumerate(sample_of_step.tolist()):
         mujoco.mj_step1(model, data)
         clipped = controller.torque_into(tau, model, data, q_ref[k], qd_ref[k], qdd_ref[k])
         if dither is not None:
-            clipped_sum = apply_into(tau, dither[k], lower, upper, dither_scratch)
+            clipped_sum = dithering.add(tau, dither[k])
             clipped = clipped or clipped_sum
         ctrl[:] = tau
         q_stream[k] = qpos
