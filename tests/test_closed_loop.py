@@ -20,6 +20,7 @@ from helpers.configs import compose_generate
 
 from pgnn.errors import ConfigError
 from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles
+from pgnn.sim.controller import ComputedTorque
 from pgnn.sim.evaluation import evaluate_model
 from pgnn.sim.harness import closed_loop, mujoco_predictor
 from pgnn.sim.plane import Plane
@@ -107,30 +108,37 @@ def test_mujoco_dynamics_through_the_harness_reproduce_mujoco(world, references,
         assert worst_recorded <= worst_run + 1e-9 and worst_run - worst_recorded < 0.2
 
 
-def test_a_dithered_trajectory_is_replayed_so_mujoco_through_the_harness_reproduces_it():
-    # excitation=dither: the recorded torques are the controller's plus a seeded dither. The reference
-    # re-simulation adds it again (without it the recorded data are not reproduced and the env is
-    # refused), and the closed loop replays it on the model, so MuJoCo's own dynamics follow the
-    # recorded path (an independent mj_step loop: rollout()).
+def test_a_dithered_trajectory_is_checked_with_its_dither_and_rolled_out_without(world):
+    # excitation=dither: the recorded torques are the controller's plus a seeded dither. The check that
+    # data and config agree re-simulates with the dither (without it the data would be refused); the
+    # reference a model is scored against is MuJoCo under the controller alone from the recorded start.
     env = compose_generate(
-        "env=flat_vertical", "regime=fast", "excitation=dither", "env.n_trajectories=1", "env.sim.settle_s=0.5"
+        "env=flat_vertical", "regime=fast", "excitation=dither", f"env.n_trajectories={N_TRAJ}", "env.sim.settle_s=0.5"
     ).env
     scene = build_scene(env)
-    (circle,) = sample_circles(env.circle, plane=scene.plane, n_trajectories=1, seed=int(env.seed))
+    (circle, _) = sample_circles(env.circle, plane=scene.plane, n_trajectories=N_TRAJ, seed=int(env.seed))
     q_way, q_start = plan_joint_path(scene, circle, env)
     recorded = rollout(scene, circle, env, q_waypoints=q_way, q_start=q_start)[0]
     ref = reference_trajectory(scene=scene, env_cfg=env, circle=circle, recorded=recorded)
-    assert ref.dither is not None and ref.dither.shape == ref.tau.shape and np.abs(ref.dither).max() > 0
     rows = np.arange(len(recorded["t"])) * ref.substeps
+    np.testing.assert_array_equal(ref.q[0], recorded["q_true"][0])
+    assert np.abs(ref.q[rows] - recorded["q_true"]).max() > 1e-6  # the dither moved the recorded path
+    # the same task as without excitation (circle, joint path), and the torque is the controller's alone
+    env_none, _, circles_none, recorded_none, _ = world
+    ref_none = reference_trajectory(scene=scene, env_cfg=env_none, circle=circles_none[0], recorded=recorded_none[0])
+    np.testing.assert_array_equal(ref.q_d, ref_none.q_d)
+    data = mujoco.MjData(scene.model)
+    controller = ComputedTorque.from_config(env.controller, torque_limits=scene.torque_limits)
+    for k in range(0, ref.n_steps, 97):
+        data.qpos[:], data.qvel[:] = ref.q[k], ref.qd[k]
+        mujoco.mj_forward(scene.model, data)
+        np.testing.assert_allclose(
+            ref.tau[k], controller(scene.model, data, ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])[0], atol=1e-9
+        )
+    # and MuJoCo through the harness follows it, as for undithered data
     (run,) = closed_loop(predict=mujoco_predictor(scene), scene=scene, env_cfg=env, references=[ref])
-    np.testing.assert_allclose(run.q[rows], recorded["q_true"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(run.tau[rows], recorded["tau_true"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(run.tip[rows], recorded["tip_pos"], rtol=0, atol=1e-12)
-    # the dither is not negligible at these tolerances: the same loop without it leaves the recorded path
-    (undithered,) = closed_loop(
-        predict=mujoco_predictor(scene), scene=scene, env_cfg=env, references=[dataclasses.replace(ref, dither=None)]
-    )
-    assert np.abs(undithered.q[rows] - recorded["q_true"]).max() > 1e-6
+    np.testing.assert_allclose(run.q, ref.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.tip, ref.tip, rtol=0, atol=1e-12)
 
 
 def test_contact_inputs_and_tip_heights_at_the_models_own_states(world, references):

@@ -7,8 +7,8 @@ ignore it). It replaces MuJoCo's forward dynamics and nothing else:
 
 - Closed loop: from a reference trajectory's state at t = 0 (``pgnn.sim.reference``), the data
   generation's computed-torque controller (``ComputedTorque``, same gains, same reference)
-  computes τ from the model's own state at every simulation step (plus the trajectory's dither,
-  replayed, where the data were excited: ``ReferenceTrajectory.dither``); u, φ, J_c, M⁻¹J_cᵀu and
+  computes τ from the model's own state at every simulation step (never dithered: where the data
+  were excited, the reference is MuJoCo under the controller alone); u, φ, J_c, M⁻¹J_cᵀu and
   J̇_c q̇ come from MuJoCo's kinematics, mass matrix and collision detection at that state,
   defined exactly as in the dataset (``pgnn.sim.contact``, ``env.phi.tolerance`` included); the
   model's q̈ is integrated at ``env.sim.timestep`` as MuJoCo's integrator would
@@ -33,7 +33,6 @@ import numpy as np
 from pgnn.errors import ConfigError
 from pgnn.sim.contact import ContactScratch, contact_buffers, record_contact
 from pgnn.sim.controller import ComputedTorque
-from pgnn.sim.excitation import DitherAdder
 from pgnn.sim.integration import huge_values_allowed, implicit_damping, integrate
 from pgnn.sim.reference import ReferenceTrajectory
 from pgnn.sim.scene import Scene
@@ -162,7 +161,6 @@ def closed_loop_rows(
     model = scene.model
     stepping_rules = _Stepping(scene, env_cfg)
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
-    dithering = DitherAdder(scene.torque_limits)
     runs = _Lockstep(references, model.nv)
     datas = [mujoco.MjData(model) for _ in references]
     mass = np.zeros((len(references), model.nv, model.nv))
@@ -179,8 +177,6 @@ def closed_loop_rows(
             for r in stepping:
                 ref = references[r]
                 runs.tau[r][k], _ = controller(model, datas[r], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])
-                if ref.dither is not None:  # the trajectory's own dither, as MuJoCo's reference had it
-                    dithering.add(runs.tau[r][k], ref.dither[k])
                 stepping_rules.contact_and_mass(datas[r], features, r, mass[r])
         rows = np.array(stepping)
         states = (np.stack([runs.q[r][k] for r in stepping]), np.stack([runs.qd[r][k] for r in stepping]))

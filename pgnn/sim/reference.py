@@ -4,11 +4,17 @@ The dataset holds samples at ``record_hz`` only, while the controller and the to
 at every simulation step. Each test trajectory is therefore simulated once more by MuJoCo
 (``mj_step1``/``mj_step2``, exactly as ``rollout``) from its recorded start, with its circle
 and joint path re-planned from the env config (``sample_circles`` and ``plan_joint_path``,
-deterministic in ``env.seed``), and with ``env.excitation`` its dither is added to the
-controller's torque again (``trajectory_dither``, as the generation added it); the re-simulation
-is checked against every recorded sample (``REPRODUCTION_ATOL``) and gives the reference at the
-simulation rate: states, applied torques, the tip path and the dither, which the closed-loop
-harness replays on a model so that the model and MuJoCo are driven by the same torques.
+deterministic in ``env.seed``); the re-simulation is checked against every recorded sample
+(``REPRODUCTION_ATOL``) and gives the reference at the simulation rate: states, applied
+torques and the tip path.
+
+Excited data (``env.excitation``): the re-simulation that is checked adds the trajectory's dither
+again (``trajectory_dither``, as the generation added it), and the reference is then simulated
+once more from the same recorded start under the controller alone. A rollout runs the controller
+alone, as a controller using the model would, so its reference is MuJoCo's own path under the
+same torques; the recorded, dithered path only shows that data and config agree. (The circle and
+joint path are those of the undithered data: one task for both excitations, from a start that the
+dithered settling phase moved slightly.)
 """
 
 from __future__ import annotations
@@ -44,8 +50,6 @@ class ReferenceTrajectory:
         q, qd: (N + 1, 7) MuJoCo's state at steps 0..N (state k is at t = k h), rad and rad/s.
         tau: (N, 7) torque applied during step k, N m.
         tip: (N + 1, 3) cone-tip position at states 0..N, m.
-        dither: (N, 7) the dither added to the controller's torque at steps 0..N-1 (``env.excitation``),
-            N m, before the clipping to the motor limits; None without excitation.
     """
 
     index: int
@@ -58,7 +62,6 @@ class ReferenceTrajectory:
     qd: np.ndarray
     tau: np.ndarray
     tip: np.ndarray
-    dither: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -96,21 +99,14 @@ def reference_trajectory(
     dither = trajectory_dither(env_cfg, circle.index, steps=simulation_steps(env_cfg), timestep=h)
     if dither is not None:  # the stream starts with the settling phase; step 0 is the first recorded sample
         dither = dither[settle_steps(env_cfg) :][:n]
-    q, qd, tau, tip = _simulate(scene, controller, (q_d, qd_d, qdd_d), recorded=recorded, dither=dither)
+    joint_reference = (q_d, qd_d, qdd_d)
+    q, qd, tau, tip = _simulate(scene, controller, joint_reference, recorded=recorded, dither=dither)
     ours = {"q": q, "qd": qd, "tau": tau, "tip": tip}
     _check_reproduction(ours, recorded, rows=np.arange(n_samples) * substeps, index=circle.index, env_cfg=env_cfg)
+    if dither is not None:  # checked; the reference is the controller alone (module docstring)
+        q, qd, tau, tip = _simulate(scene, controller, joint_reference, recorded=recorded, dither=None)
     return ReferenceTrajectory(
-        index=circle.index,
-        timestep=h,
-        substeps=substeps,
-        q_d=q_d,
-        qd_d=qd_d,
-        qdd_d=qdd_d,
-        q=q,
-        qd=qd,
-        tau=tau,
-        tip=tip,
-        dither=dither,
+        index=circle.index, timestep=h, substeps=substeps, q_d=q_d, qd_d=qd_d, qdd_d=qdd_d, q=q, qd=qd, tau=tau, tip=tip
     )
 
 
