@@ -109,7 +109,7 @@ def apply_into(tau: np.ndarray, dither: np.ndarray, lower: np.ndarray, upper: np
 
 class DitherAdder:
     """Adds a dither to a torque in place, clipped to the motor limits (``apply_into``): what the generation
-    does at every step, and what a re-simulation (``pgnn.sim.reference``) and a rollout replay."""
+    does at every step, and the re-simulation that checks excited data (``pgnn.sim.reference``) again."""
 
     def __init__(self, torque_limits: np.ndarray) -> None:
         self.lower, self.upper = -torque_limits, np.array(torque_limits, dtype=float)
