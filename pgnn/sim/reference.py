@@ -29,7 +29,7 @@ from pgnn.errors import ConfigError
 from pgnn.sim.circles import Circle
 from pgnn.sim.controller import ComputedTorque
 from pgnn.sim.excitation import DitherAdder
-from pgnn.sim.rollout import plan_joint_path, settle_steps, simulation_steps, step_counts, trajectory_dither
+from pgnn.sim.rollout import plan_joint_path, settle_steps, step_counts, trajectory_dither
 from pgnn.sim.scene import Scene
 from pgnn.sim.spline import periodic_cubic_spline
 
@@ -96,7 +96,7 @@ def reference_trajectory(
     n = n_samples * substeps
     q_d, qd_d, qdd_d = periodic_cubic_spline(q_way, period=period, times=np.arange(n) * h)
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
-    dither = trajectory_dither(env_cfg, circle.index, steps=simulation_steps(env_cfg), timestep=h)
+    dither = trajectory_dither(env_cfg, circle.index, timestep=h)
     if dither is not None:  # the stream starts with the settling phase; step 0 is the first recorded sample
         dither = dither[settle_steps(env_cfg) :][:n]
     joint_reference = (q_d, qd_d, qdd_d)

@@ -89,12 +89,12 @@ def simulation_steps(env_cfg) -> np.ndarray:
     return np.arange(-settle_steps(env_cfg), n_samples * substeps + margin)
 
 
-def trajectory_dither(env_cfg, index: int, *, steps: np.ndarray, timestep: float) -> np.ndarray | None:
-    """Trajectory ``index``'s dither (``env.excitation``), one row per step of ``steps`` (``simulation_steps``),
-    N m; None without excitation. Seeded by ``env.seed`` and the index: the generation adds it, and
+def trajectory_dither(env_cfg, index: int, *, timestep: float) -> np.ndarray | None:
+    """Trajectory ``index``'s dither (``env.excitation``), one row per step of ``simulation_steps``, N m; None
+    without excitation. Seeded by ``env.seed`` and the index: the generation adds it, and
     ``pgnn.sim.reference`` replays it."""
     excitation = Excitation.from_env(env_cfg)
-    return excitation.torque(len(steps), timestep, trajectory_rng(env_cfg.seed, index))
+    return excitation.torque(len(simulation_steps(env_cfg)), timestep, trajectory_rng(env_cfg.seed, index))
 
 
 def plan_joint_path(scene: Scene, circle: Circle, env_cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +190,7 @@ def rollout(
     steps = simulation_steps(env_cfg)
     times = steps * scene.model.opt.timestep
     reference = periodic_cubic_spline(q_waypoints, period=float(env_cfg.period_s), times=times)
-    dither = trajectory_dither(env_cfg, circle.index, steps=steps, timestep=scene.model.opt.timestep)
+    dither = trajectory_dither(env_cfg, circle.index, timestep=scene.model.opt.timestep)
     out, saturated, q_stream, rows = _simulate(
         scene, env_cfg, steps, times, reference=reference, q_start=q_start, dither=dither
     )
