@@ -21,11 +21,12 @@ import numpy as np
 import pytest
 from helpers.configs import make_cfg
 from helpers.paths import REPO
+from helpers.result_files import PAPER_SCHEDULE, write_job, write_multirun
 from helpers.statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
 from pgnn.reporting.tables import METRICS, Stat, model_sort_key
-from pgnn.results import RESULTS_FILE, RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
+from pgnn.results import RESULTS_FILE, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 
 SEEDS = range(6)
 # Average test MSE per seed. PGNN is lower than FFNN on every flat seed (resolved: 6 seeds, p = 2/64),
@@ -45,7 +46,6 @@ NMSE = {
     ("incline", "pgnn"): [0.25, 0.30, 0.23, 0.27, 0.26, 0.24],
 }
 VIOLATION_RATE_TRUE = 0.25  # a property of the test data: the same for every run
-PAPER_SCHEDULE = {"name": "constant", "value": 50}
 
 
 def _test_metrics(scenario: str, model: str, seed: int) -> dict:
@@ -68,64 +68,13 @@ def _mse_phys(mse: float, seed: int) -> float:
     return 900 * mse * (1 + 0.1 * seed)  # rad²/s⁴
 
 
-def _write_job(
-    root: pathlib.Path,
-    scenario: str,
-    model: str,
-    seed: int,
-    test: dict,
-    schedule=PAPER_SCHEDULE,
-    *,
-    penalty: bool = True,
-    envs: tuple[list[str], list[str]] | None = None,
-):
-    """A job directory as ``python -m pgnn.train -m`` leaves it: .hydra/config.yaml and results.json.
-
-    ``penalty=False`` leaves out the ``penalty`` block (as a baseline that trains no network may);
-    ``envs`` are the train and test environments, when the results name them.
-    """
-    job = root / scenario / model / f"{schedule['name']}_{schedule['value']}" / f"seed{seed}"
-    (job / ".hydra").mkdir(parents=True)
-    config = {"scenario": {"name": scenario}, "model": {"name": model}, "seed": seed, "regime": {"regime": "smooth"}}
-    (job / ".hydra" / "config.yaml").write_text(json.dumps(config))  # JSON is YAML
-    results = {
-        "status": "ok",
-        "format_version": RESULTS_FORMAT_VERSION,
-        "scenario": scenario,
-        "regime": "smooth",
-        "model": model,
-        "penalty": {"used": model == "pgnn", "kind": "hinge", "second_order": False},
-        "lambda_schedule": schedule,
-        "seed": seed,
-        "split_seed": 0,
-        "batch_size": 256,
-        "dataset_hashes": {"flat_horizontal": "0123456789ab"},
-        "epochs_run": 10,
-        "best_epoch": 9,
-        "wall_time_s": 1.0,
-        "throughput_samples_per_s": 1e4,
-        "group": {"members": 1, "member_dirs": [str(job)], "member_samples_per_s": 1e4},
-        "test": test,
-    }
-    if not penalty:
-        del results["penalty"]
-    if envs is not None:
-        results["train_envs"], results["test_envs"] = envs
-    (job / "results.json").write_text(json.dumps(results))
-    return job
-
-
-def _write_multirun(root: pathlib.Path, *task: str) -> None:
-    (root / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": list(task)}}}))
-
-
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory) -> pathlib.Path:
     """Table 1's flat and 45° rows: FFNN and PGNN (constant λ = 50), 6 seeds each."""
     root = tmp_path_factory.mktemp("sweep") / "table1"
     for (scenario, model), seed in itertools.product(MSE, SEEDS):
-        _write_job(root, scenario, model, seed, _test_metrics(scenario, model, seed))
-    _write_multirun(root, "scenario=flat,incline", "model=ffnn,pgnn", "seed=0,1,2,3,4,5")
+        write_job(root, scenario, model, seed, _test_metrics(scenario, model, seed))
+    write_multirun(root, "scenario=flat,incline", "model=ffnn,pgnn", "seed=0,1,2,3,4,5")
     return root
 
 
@@ -138,8 +87,8 @@ def ablation(tmp_path_factory) -> pathlib.Path:
         test = _test_metrics("flat", "pgnn", 0)
         if schedule != PAPER_SCHEDULE:  # constant λ = 50, seed 0 is the same job as Table 1's
             test = {**test, "mse": test["mse"] * (1.5 if value == 1 else 1.1)}
-        _write_job(root, "flat", "pgnn", 0, test, schedule)
-    _write_multirun(root, "model=pgnn", "lambda_schedule=constant,cold", "lambda_imp=1,50", "seed=0")
+        write_job(root, "flat", "pgnn", 0, test, schedule)
+    write_multirun(root, "model=pgnn", "lambda_schedule=constant,cold", "lambda_imp=1,50", "seed=0")
     return root
 
 
@@ -167,7 +116,7 @@ def baselines(tmp_path_factory) -> pathlib.Path:
     for (scenario, model), values in OTHER_NMSE.items():
         for seed in range(len(values)):
             test = _other_metrics(scenario, model, seed)
-            _write_job(root, scenario, model, seed, test, penalty=model != "constant")
+            write_job(root, scenario, model, seed, test, penalty=model != "constant")
     return root
 
 
@@ -192,7 +141,7 @@ def transfer(tmp_path_factory) -> pathlib.Path:
     for (scenario, model), (mse, nmse) in TRANSFER.items():
         for seed in range(3):
             test = {"nmse": nmse[seed], "mse_phys": 10 * nmse[seed], "mse": mse[seed], "violation_rate": 0.1}
-            _write_job(root, scenario, model, seed, test, envs=TRANSFER_ENVS[scenario])
+            write_job(root, scenario, model, seed, test, envs=TRANSFER_ENVS[scenario])
     return root
 
 
@@ -597,17 +546,17 @@ def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_pat
     assert "Closed-loop rollouts" not in report([sweep], tmp_path / "none").read_text()  # no rollouts: no table
     copy = tmp_path / "copy"
     shutil.copytree(sweep, copy)
-    rigid = _write_job(copy, "flat", "rigid_body", 0, {"nmse": 500.0, "mse": 400.0}, penalty=False)
+    rigid = write_job(copy, "flat", "rigid_body", 0, {"nmse": 500.0, "mse": 400.0}, penalty=False)
     _write_rollouts(rigid, _rollout_mean("rigid_body", 0))
     for model in ("ffnn", "pgnn"):
         for seed in range(len(TRACKING_MM[model])):
             _write_rollouts(copy / "flat" / model / "constant_50" / f"seed{seed}", _rollout_mean(model, seed))
     stale = copy / "incline" / "ffnn" / "constant_50" / "seed0"  # rollouts of an earlier result in the directory
-    subset = _write_job(copy, "flat_subset", "ffnn", 0, {"nmse": 0.5, "mse": 0.4})  # data efficiency, no rollouts
+    subset = write_job(copy, "flat_subset", "ffnn", 0, {"nmse": 0.5, "mse": 0.4})  # data efficiency, no rollouts
     results = json.loads((subset / RESULTS_FILE).read_text())
     (subset / RESULTS_FILE).write_text(json.dumps({**results, "train_trajectories": 2}))
     _write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
-    _write_job(copy, "flat", "pgnn", 0, {"nmse": 0.5, "mse": 0.4}, {"name": "constant", "value": 10})  # λ ablation
+    write_job(copy, "flat", "pgnn", 0, {"nmse": 0.5, "mse": 0.4}, {"name": "constant", "value": 10})  # λ ablation
     out = tmp_path / "report"
     text = report([copy], out).read_text()
     section = _section(text, "Closed-loop rollouts")
@@ -694,7 +643,7 @@ def _control_sweep(root: pathlib.Path) -> pathlib.Path:
     for (model, excitation, prior), values in CONTROL.items():
         for seed in range(len(values)):
             where = root / f"{excitation}_{prior}"
-            job = _write_job(where, "flat", model, seed, _control_metrics(model, excitation, prior, seed))
+            job = write_job(where, "flat", model, seed, _control_metrics(model, excitation, prior, seed))
             results = json.loads((job / RESULTS_FILE).read_text())
             results.update(excitation=excitation, prior_error=prior, penalty={**results["penalty"]})
             results["penalty"]["used"] = model == "pgnn"
@@ -704,7 +653,7 @@ def _control_sweep(root: pathlib.Path) -> pathlib.Path:
                 results["dataset_hashes"] = {"flat_horizontal": "dithered0123"}
             (job / RESULTS_FILE).write_text(json.dumps(results))
     for model, seed in itertools.product(("ffnn", "pgnn"), range(3)):
-        _write_job(root / "old", "incline", model, seed, _test_metrics("incline", model, seed))
+        write_job(root / "old", "incline", model, seed, _test_metrics("incline", model, seed))
     return root
 
 

@@ -14,17 +14,27 @@ from pgnn.reporting.sections.base import Scope, Section
 from pgnn.reporting.sections.closed_loop_map import ClosedLoopMap
 from pgnn.reporting.sections.completeness import Completeness
 from pgnn.reporting.sections.conditions_map import ConditionsMap
+from pgnn.reporting.sections.control_authority import ControlAuthority
 from pgnn.reporting.sections.data_efficiency import DataEfficiency
 from pgnn.reporting.sections.folds import Folds
 from pgnn.reporting.sections.models_beyond_penalty import ModelsBeyondPenalty
+from pgnn.reporting.sections.one_step_map import OneStepMap
 from pgnn.reporting.sections.other_runs import other_runs_markdown
 from pgnn.reporting.sections.paper_tables import Table1, Table2
 from pgnn.reporting.sections.rollouts import Rollouts
 from pgnn.reporting.sections.tip_height import TipHeight
 from pgnn.reporting.tables import Cell, group
 
-# once, over every key
-SWEEP_SECTIONS: tuple[type[Section], ...] = (Completeness, ConditionsMap, ClosedLoopMap, TipHeight)
+# once, over every key: closed loop leads (the question a user of a model has), then one step, control
+# authority, and the paper's question (does the penalty help?)
+SWEEP_SECTIONS: tuple[type[Section], ...] = (
+    Completeness,
+    ClosedLoopMap,
+    OneStepMap,
+    ControlAuthority,
+    ConditionsMap,
+    TipHeight,
+)
 # once per section key, in key order: runs of different regimes or protocols are never in one table
 KEY_SECTIONS: tuple[type[Section], ...] = (
     Table1,
