@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 from helpers.configs import make_cfg
 from helpers.paths import REPO
-from helpers.result_files import PAPER_SCHEDULE, write_job, write_multirun
+from helpers.result_files import PAPER_SCHEDULE, write_job, write_multirun, write_rollouts
 from helpers.statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
 from pgnn.reporting.tables import METRICS, Stat, model_sort_key
-from pgnn.results import RESULTS_FILE, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
+from pgnn.results import RESULTS_FILE, ROLLOUTS_FILE
 
 SEEDS = range(6)
 # Average test MSE per seed. PGNN is lower than FFNN on every flat seed (resolved: 6 seeds, p = 2/64),
@@ -527,35 +527,20 @@ def _rollout_mean(model: str, seed: int) -> dict:
     }
 
 
-def _write_rollouts(job: pathlib.Path, mean: dict, *, checkpoint: str = "") -> None:
-    """A rollouts.json as ``python -m pgnn.rollouts`` writes it (two test trajectories)."""
-    env_settings = {"timestep_s": 0.001, "integrator": "implicitfast", "divergence_threshold_mm": 50.0}
-    rollouts = {
-        "format_version": ROLLOUTS_FORMAT_VERSION,
-        "checkpoint": checkpoint,
-        "config_hash": None,  # as the hand-made results.json: none
-        "settings": {"horizons": [1, 10, 100], "stride": 10, "threshold_m": 0.05, "trajectories": None},
-        "n_trajectories": 2,
-        "mean": mean,
-        "per_env": {"flat_horizontal": {"env": "flat_horizontal", "settings": env_settings, "mean": mean}},
-    }
-    (job / ROLLOUTS_FILE).write_text(json.dumps(rollouts))
-
-
 def test_closed_loop_rollouts_table_is_the_mean_and_ci_over_seeds(sweep, tmp_path):
     assert "Closed-loop rollouts" not in report([sweep], tmp_path / "none").read_text()  # no rollouts: no table
     copy = tmp_path / "copy"
     shutil.copytree(sweep, copy)
     rigid = write_job(copy, "flat", "rigid_body", 0, {"nmse": 500.0, "mse": 400.0}, penalty=False)
-    _write_rollouts(rigid, _rollout_mean("rigid_body", 0))
+    write_rollouts(rigid, _rollout_mean("rigid_body", 0))
     for model in ("ffnn", "pgnn"):
         for seed in range(len(TRACKING_MM[model])):
-            _write_rollouts(copy / "flat" / model / "constant_50" / f"seed{seed}", _rollout_mean(model, seed))
+            write_rollouts(copy / "flat" / model / "constant_50" / f"seed{seed}", _rollout_mean(model, seed))
     stale = copy / "incline" / "ffnn" / "constant_50" / "seed0"  # rollouts of an earlier result in the directory
     subset = write_job(copy, "flat_subset", "ffnn", 0, {"nmse": 0.5, "mse": 0.4})  # data efficiency, no rollouts
     results = json.loads((subset / RESULTS_FILE).read_text())
     (subset / RESULTS_FILE).write_text(json.dumps({**results, "train_trajectories": 2}))
-    _write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
+    write_rollouts(stale, _rollout_mean("ffnn", 0), checkpoint="/elsewhere/best-003.ckpt")
     write_job(copy, "flat", "pgnn", 0, {"nmse": 0.5, "mse": 0.4}, {"name": "constant", "value": 10})  # λ ablation
     out = tmp_path / "report"
     text = report([copy], out).read_text()
@@ -781,7 +766,7 @@ def _write_loop_rollouts(root: pathlib.Path) -> None:
     for (model, excitation, prior), per_seed in LOOP.items():
         for seed, trajectories in enumerate(per_seed):
             job = root / f"{excitation}_{prior}" / "flat" / model / "constant_50" / f"seed{seed}"
-            _write_rollouts(job, {"diverged_fraction": float(np.mean([t[3] for t in trajectories]))})
+            write_rollouts(job, {"diverged_fraction": float(np.mean([t[3] for t in trajectories]))})
             rollouts = json.loads((job / ROLLOUTS_FILE).read_text())
             rollouts["per_env"]["flat_horizontal"]["trajectories"] = [
                 {"index": i, "tracking_rms_mm": rms, "penetration_max_mm": pen,

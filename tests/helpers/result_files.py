@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import pathlib
 
-from pgnn.results import RESULTS_FORMAT_VERSION
+from pgnn.results import RESULTS_FORMAT_VERSION, ROLLOUTS_FILE, ROLLOUTS_FORMAT_VERSION
 
 PAPER_SCHEDULE = {"name": "constant", "value": 50}
 
@@ -59,3 +59,18 @@ def write_job(
 
 def write_multirun(root: pathlib.Path, *task: str) -> None:
     (root / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": list(task)}}}))
+
+
+def write_rollouts(job: pathlib.Path, mean: dict, *, checkpoint: str = "") -> None:
+    """A rollouts.json as ``python -m pgnn.rollouts`` writes it (two test trajectories)."""
+    env_settings = {"timestep_s": 0.001, "integrator": "implicitfast", "divergence_threshold_mm": 50.0}
+    rollouts = {
+        "format_version": ROLLOUTS_FORMAT_VERSION,
+        "checkpoint": checkpoint,
+        "config_hash": None,  # as the hand-made results.json: none
+        "settings": {"horizons": [1, 10, 100], "stride": 10, "threshold_m": 0.05, "trajectories": None},
+        "n_trajectories": 2,
+        "mean": mean,
+        "per_env": {"flat_horizontal": {"env": "flat_horizontal", "settings": env_settings, "mean": mean}},
+    }
+    (job / ROLLOUTS_FILE).write_text(json.dumps(rollouts))

@@ -20,20 +20,32 @@ from pgnn.reporting.section_key import SectionKey
 from pgnn.reporting.sections.base import Scope, Section
 from pgnn.reporting.tables import (
     BASELINE_MODELS,
+    METRICS,
     PAPER_SCHEDULE,
     RATIO_METRIC,
     SCENARIO_LABELS,
     Cell,
-    ffnn_over_pgnn,
     main_cell,
     model_label,
+    model_sort_key,
+    paired_by_seed,
 )
 
 FIGURE = "data_efficiency"  # the figure's file name, with the section key's suffix and ".png"
-# The models of the data-efficiency curves, in legend order: the constant predictor (the training mean) as the
-# reference a learned model must beat, then the learned ones.
-EFFICIENCY_MODELS = ("constant", "ffnn", "pgnn", "projected")
-EFFICIENCY_COLOURS = {"constant": "#bbbbbb", "ffnn": "#7f7f7f", "pgnn": "#d95f02", "projected": "#1b9e77"}
+# Every model with cells is a curve, in model order (the baselines as the references a learned model must beat);
+# these have their own colours, any other matplotlib's next.
+EFFICIENCY_COLOURS = {
+    "constant": "#bbbbbb",
+    "rigid_body": "#1f78b4",
+    "ffnn": "#7f7f7f",
+    "pgnn": "#d95f02",
+    "projected": "#1b9e77",
+    "residual": "#7570b3",
+    "residual_pgnn": "#e7298a",
+    "contact_force": "#66a61e",
+}
+# The one-step metric of the curves: the headline one where the runs record it, else the paper-era per-joint nMSE.
+HEADLINE_METRIC = "nmse_pooled"
 Series = dict[str, dict[str, list["EfficiencyPoint"]]]  # base scenario -> model -> points
 
 
@@ -77,7 +89,9 @@ def efficiency_series(cells: list[Cell], runs: list[Run], key: SectionKey) -> Se
     for base in sorted({c.base_scenario for c in reduced}):
         full_size = _full_size(runs, key, base)
         per_model: dict[str, list[EfficiencyPoint]] = {}
-        for model in EFFICIENCY_MODELS:
+        # the learned models trained on fewer trajectories, and every baseline (its full-data point at least)
+        models = {c.model for c in reduced if c.base_scenario == base} | set(BASELINE_MODELS)
+        for model in sorted(models, key=model_sort_key):
             points = [
                 EfficiencyPoint(c.train_trajectories, c)
                 for c in reduced
@@ -103,8 +117,15 @@ def _full_size(runs: list[Run], key: SectionKey, scenario: str) -> int | None:
     return None
 
 
+def series_metric(per_model: dict[str, list[EfficiencyPoint]]) -> str:
+    """The one-step metric of a scenario's curves: :data:`HEADLINE_METRIC` where a point records it, else nMSE."""
+    found = any(p.cell.metrics[HEADLINE_METRIC].n > 0 for points in per_model.values() for p in points)
+    return HEADLINE_METRIC if found else RATIO_METRIC
+
+
 def efficiency_markdown(series: Series, runs: list[Run], suffix: str, figure: str) -> list[str]:
-    """The section's lines: nMSE and violation rate per model and size, FFNN / PGNN (none without series)."""
+    """The section's lines: per scenario, each model's one-step metric and violation rate per size, every learned
+    model paired with FFNN per size, and each model's closed-loop outcome where rolled out (none without series)."""
     if not series:
         return []
     lines = [
@@ -113,52 +134,101 @@ def efficiency_markdown(series: Series, runs: list[Run], suffix: str, figure: st
         "Trained on the first N of the 54 non-test trajectories (`data.train_trajectories`; nested subsets, "
         "N = train + validation, 20 % of them, at least one, validating), tested on the same held-out "
         "trajectories; the largest N is the scenario's own run. Each cell: mean over seeds [95 % CI]; the "
-        "ratio column: FFNN / PGNN of nMSE paired by seed, as in Tables 1 and 2.",
+        "ratio columns: FFNN / model of the one-step metric paired by seed (> 1: the model is better; geometric "
+        "mean [bootstrap CI]) and the report's verdict, as in Tables 1 and 2. The one-step metric is nMSE pooled "
+        "where the runs record it, else the per-joint nMSE.",
         "",
     ]
-    verdicts = []  # FFNN / PGNN below the full data (the full-data rows are the conditions map's cells)
+    verdicts: dict[str, list[str]] = {}  # model -> its verdicts against FFNN below the full data
     for base, per_model in series.items():
-        models = [m for m in EFFICIENCY_MODELS if m in per_model]
+        metric = series_metric(per_model)
+        models = list(per_model)
+        compared = [m for m in models if m not in (*BASELINE_MODELS, "ffnn")] if "ffnn" in per_model else []
         sizes = sorted({p.trajectories for points in per_model.values() for p in points})
-        columns = [f"{model_label(m)} nMSE" for m in models] + [f"{model_label(m)} violation rate" for m in models]
+        columns = [f"{model_label(m)} {METRICS[metric]}" for m in models]
+        columns += [f"{model_label(m)} violation rate" for m in models]
+        for m in compared:
+            columns += [f"FFNN / {model_label(m)} ({METRICS[metric]})", f"verdict ({model_label(m)})"]
         lines += [
             f"{SCENARIO_LABELS.get(base, base)}:",
             "",
-            "| N | seeds | " + " | ".join(columns) + " | FFNN / PGNN (nMSE) | verdict |",
-            "|---|---|" + "---|" * len(columns) + "---|---|",
+            "| N | seeds | " + " | ".join(columns) + " |",
+            "|---|---|" + "---|" * len(columns),
         ]
         for size in sizes:
-            at = {m: next((p.cell for p in per_model[m] if p.trajectories == size), None) for m in models}
+            at = _cells_at(per_model, size)
             seeds = max((len(c.seeds) for c in at.values() if c is not None), default=0)
-            nmse = [at[m].metrics["nmse"].format() if at[m] else "—" for m in models]
-            violation = [at[m].metrics["violation_rate"].format(3) if at[m] else "—" for m in models]
-            scenario = next((c.scenario for c in at.values() if c is not None), base)
-            ratio = ffnn_over_pgnn([r for r in runs if r.scenario == scenario], scenario, metric=RATIO_METRIC)
-            verdict = stats.verdict(ratio)
-            if ratio.p_value is not None and any(c.train_trajectories is not None for c in at.values() if c):
-                verdicts.append(verdict)
-            lines.append(
-                f"| {size} | {seeds} | "
-                + " | ".join(nmse + violation)
-                + f" | {stats.format_estimate(ratio.ratio, ratio.ci, 3)} | {verdict} |"
-            )
+            values = [at[m].metrics[metric].format() if at[m] else "—" for m in models]
+            values += [at[m].metrics["violation_rate"].format(3) if at[m] else "—" for m in models]
+            for m in compared:
+                ratio = _against_ffnn(runs, at["ffnn"], at[m], metric)
+                verdict = stats.verdict(ratio, numerator="FFNN", denominator=model_label(m))
+                values += [stats.format_estimate(ratio.ratio, ratio.ci, 3), verdict]
+                reduced = any(c.train_trajectories is not None for c in (at["ffnn"], at[m]) if c)
+                if ratio.p_value is not None and reduced:
+                    verdicts.setdefault(m, []).append(verdict)
+            lines.append(f"| {size} | {seeds} | " + " | ".join(values) + " |")
         lines.append("")
-    if verdicts:
-        lines += [
-            f"Of the {len(verdicts)} FFNN / PGNN comparisons below the full data, PGNN is lower in "
-            f"{verdicts.count('PGNN lower')} and FFNN in {verdicts.count('FFNN lower')}, where about "
-            f"{stats.ALPHA * len(verdicts):.1f} would be resolved by chance alone.",
-            "",
-        ]
+        lines += _closed_loop_table(per_model, sizes)
+    n_tests = sum(len(v) for v in verdicts.values())
+    for model, found in verdicts.items():
+        label = model_label(model)
+        lines.append(
+            f"Of the {len(found)} FFNN / {label} comparisons below the full data, {label} is lower in "
+            f"{found.count(f'{label} lower')} and FFNN in {found.count('FFNN lower')}, where about "
+            f"{stats.ALPHA * len(found):.1f} would be resolved by chance alone."
+        )
+    if n_tests:
+        lines.append("")
     return [*lines, f"![data efficiency]({figure})", ""]
 
 
+def _cells_at(per_model: dict[str, list[EfficiencyPoint]], size: int) -> dict[str, Cell | None]:
+    return {m: next((p.cell for p in points if p.trajectories == size), None) for m, points in per_model.items()}
+
+
+def _against_ffnn(runs: list[Run], ffnn: Cell | None, model: Cell | None, metric: str) -> stats.PairedRatio:
+    """FFNN / ``model`` of ``metric`` on one size's cells, paired by seed (no pairs where either is missing)."""
+    if ffnn is None or model is None:
+        return stats.PairedRatio(None, None, None, 0)
+
+    def of(cell: Cell) -> list[Run]:
+        return [r for r in runs if (r.scenario, r.model, r.schedule) == (cell.scenario, cell.model, cell.schedule)]
+
+    return paired_by_seed(of(ffnn), of(model), metric=metric)
+
+
+def _closed_loop_table(per_model: dict[str, list[EfficiencyPoint]], sizes: list[int]) -> list[str]:
+    """Each rolled-out model's diverged fraction and tip tracking RMS per size (none where nothing rolled out)."""
+    models = [m for m, points in per_model.items() if any(p.cell.rollouts for p in points)]
+    if not models:
+        return []
+    columns = [f"{model_label(m)} diverged fraction" for m in models]
+    columns += [f"{model_label(m)} tip tracking RMS (mm)" for m in models]
+    lines = [
+        "Closed loop (`python -m pgnn.rollouts`), the same cells: means over the seeds with rollouts [95 % CI] of "
+        "each run's mean over its test trajectories.",
+        "",
+        "| N | " + " | ".join(columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+    for size in sizes:
+        at = _cells_at(per_model, size)
+        values = []
+        for key, digits in (("diverged_fraction", 3), ("tracking_rms_mm", 4)):
+            values += [at[m].rollouts[key].format(digits) if at[m] and at[m].rollouts else "—" for m in models]
+        lines.append(f"| {size} | " + " | ".join(values) + " |")
+    return [*lines, ""]
+
+
 def efficiency_plot(series: Series, title: str, path: pathlib.Path) -> None:
-    """nMSE (top) and violation rate (bottom) against training trajectories, per scenario; bands: 95 % CI."""
+    """The one-step metric (top) and violation rate (bottom) against training trajectories, per scenario; bands:
+    95 % CI."""
     bases = list(series)
     fig, axes = plt.subplots(2, len(bases), figsize=(4.4 * len(bases), 6.2), squeeze=False)
     for col, base in enumerate(bases):
-        for row, metric, label in ((0, "nmse", "test nMSE"), (1, "violation_rate", "violation rate")):
+        one_step = series_metric(series[base])
+        for row, metric, label in ((0, one_step, f"test {METRICS[one_step]}"), (1, "violation_rate", "violation rate")):
             ax = axes[row][col]
             for model, points in series[base].items():
                 stats_ = [p.cell.metrics[metric] for p in points]
@@ -177,7 +247,7 @@ def efficiency_plot(series: Series, title: str, path: pathlib.Path) -> None:
             ax.xaxis.set_major_locator(matplotlib.ticker.FixedLocator(sizes))  # the sizes trained, not 10^k
             ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
             ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
-            if metric == "nmse":
+            if metric == one_step:
                 ax.set_yscale("log")
             ax.set_xlabel("training + validation trajectories")
             ax.set_ylabel(label)
