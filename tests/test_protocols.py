@@ -1,5 +1,6 @@
 """Training protocols (conf/protocol): what each sets, and that experiments still override them."""
 
+import numpy as np
 import pytest
 from helpers.configs import compose_train
 from hydra.core.config_store import ConfigStore
@@ -81,3 +82,29 @@ def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs,
         assert cfg.hydra.sweep.dir == f"outputs/study/{experiment}" + (f"_{protocol}" if trained else "")
         assert all(f"{key}=" in cfg.hydra.sweep.subdir for key in swept)
         assert cfg.seed == 0 and cfg.lambda_schedule.name == "constant"
+
+
+SECOND_EDITION = {  # part -> (jobs, what it sweeps besides regime, excitation, scenario, model)
+    "second_edition": (800, ("seed",)),
+    "second_edition_prior": (3600, ("model.prior.error", "seed")),
+    "second_edition_baselines": (80, ()),
+    "second_edition_data_efficiency": (640, ("data.train_trajectories", "seed")),
+}
+
+
+@pytest.mark.parametrize("part", list(SECOND_EDITION))
+def test_the_second_editions_parts_share_one_sweep_dir_with_a_directory_per_job(part):
+    jobs, swept = SECOND_EDITION[part]
+    cfg = compose_train(f"experiment={part}", hydra=True)
+    params = cfg.hydra.sweeper.params
+    assert set(params) == {"regime", "excitation", "scenario", "model", "seed", *swept}
+    assert np.prod([len(str(v).split(",")) for v in params.values()]) == jobs
+    assert cfg.hydra.sweep.dir == "outputs/study/second_edition_paper"
+    # one job of the part's grid, composed as the launcher does: its directory names every swept value
+    job = {k: str(v).split(",")[-1] for k, v in params.items()}
+    cfg = compose_train(f"experiment={part}", *(f"{k}={v}" for k, v in job.items()), hydra=True)
+    subdir = cfg.hydra.sweep.subdir
+    for key, value in job.items():
+        name = {"model.prior.error": "prior_error", "data.train_trajectories": "train_trajectories"}.get(key, key)
+        assert f"{name}={value}" in subdir.split(","), (key, subdir)
+    assert ("prior_error=none" in subdir) == (job["model"] not in ("residual", "residual_pgnn", "contact_force"))
