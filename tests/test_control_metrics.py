@@ -228,10 +228,14 @@ def test_test_authority_scores_every_env_and_the_whole_test_set(dm):
     keys = ("nmse_pooled", "tip_acc_rms", "tip_acc_normal_rms", "tau_jacobian_error", "off_path_nmse")
     for metrics in (scores, *scores["per_env"].values()):
         assert all(isinstance(metrics[k], float) and math.isfinite(metrics[k]) for k in keys), metrics
-    free = dm.parts["test"]["phi"].numpy() < 0.5
+    test = dm.parts["test"]
+    free = test["phi"].numpy() < 0.5
+    assert 0 < free.sum() < free.size  # the 45° plane: free and in-contact rows
     q = physical_inputs(dm, part="test")["q"][free]
     scene = build_scene(dm.envs["incline_horizontal"])  # the only test env
-    np.testing.assert_allclose(control.j_tip[free].numpy(), authority.tip_jacobians(scene, q))
+    assert test["j_tip"].dtype == torch.float64
+    np.testing.assert_array_equal(test["j_tip"][free].numpy(), authority.tip_jacobians(scene, q))
+    np.testing.assert_array_equal(test["j_tip"][~free].numpy(), test["jc"][~free].double().numpy())  # as batched
 
 
 def test_a_runs_results_hold_the_control_metrics_and_what_the_run_is(tmp_path, data_dir):

@@ -10,17 +10,20 @@ own Adam step count, a resumed run against an uninterrupted one.
 from __future__ import annotations
 
 import lightning.pytorch as L
+import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers.configs import TINY_ENV, compose_train, make_cfg, run
+from helpers.configs import TINY_ENV, TINY_TWO_PLANES, compose_train, make_cfg, run
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
 from pgnn import export
 from pgnn.errors import CheckpointError, ConfigError
+from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.checkpoint import read_checkpoint, write_checkpoint
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.member_group import MemberGroup
+from pgnn.sim import build_scene
 from pgnn.training import build
 from pgnn.training.build import build_module
 
@@ -176,3 +179,36 @@ def test_an_earlier_pgnns_checkpoint_is_refused_with_one_clear_error(tmp_path):
 def test_build_refuses_a_baseline_model(data_dir):
     with pytest.raises(ConfigError, match="baseline"):
         build(_cfg(data_dir, "model=constant"))
+
+
+def test_a_plain_trainers_test_logs_the_tips_acceleration_error_where_the_tip_is_free(tmp_path, data_dir):
+    # trained on the flat plane, tested on the 45° one, where most test samples are free (J_c recorded as zero)
+    cfg = compose_train(
+        f"paths.data_dir={data_dir}", "scenario=flat_to_incline", *TINY_TWO_PLANES, "trainer.compile=false"
+    )
+    module, datamodule = build(cfg)
+    trainer = _trainer(tmp_path, max_epochs=1)
+    trainer.fit(module, datamodule=datamodule)
+    (scores,) = trainer.test(module, datamodule=datamodule, verbose=False)
+    test = datamodule.parts["test"]
+    free = test["phi"].numpy() < 0.5
+    assert 0 < free.sum() < free.size
+    norm = datamodule.normaliser
+    with torch.no_grad():
+        qdd_pred = (module(test["x"])[0] * norm.y_std + norm.y_mean).double().numpy()
+    qdd_true = (test["y"] * norm.y_std + norm.y_mean).double().numpy()
+    # where free, the tip site's Jacobian from MuJoCo; in contact, the recorded contact Jacobian (the metric's
+    # definition: at MuJoCo's contact point, which is not exactly the tip site)
+    scene = build_scene(datamodule.envs["incline_horizontal"])
+    q = physical_inputs(datamodule, part="test")["q"]
+    data = mujoco.MjData(scene.model)
+    jacobian = np.zeros((len(q), 3, scene.model.nv))
+    for b in np.flatnonzero(free):
+        data.qpos[:] = q[b]
+        mujoco.mj_forward(scene.model, data)
+        mujoco.mj_jacSite(scene.model, data, jacobian[b], None, scene.tip_site)
+    jacobian[~free] = test["jc"][~free].double().numpy()
+    error = np.einsum("bij,bj->bi", jacobian, qdd_pred - qdd_true)
+    expected = np.sqrt((error**2).sum(1).mean())
+    assert np.isfinite(scores["test/tip_acc_rms"])
+    assert scores["test/tip_acc_rms"] == pytest.approx(expected, rel=1e-4)

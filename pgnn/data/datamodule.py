@@ -37,6 +37,7 @@ from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.structure import PRIOR_FIELDS
 from pgnn.sim import build_scene
+from pgnn.sim.authority import tip_jacobians
 from pgnn.sim.prior import rigid_body_prior
 
 INPUT_FIELDS = ("q", "qd", "tau", "u", "phi")  # network input, in this order: 3n + 4 = 25 columns
@@ -44,6 +45,8 @@ TARGET_FIELD = "qdd"
 # carried in every batch for L_IMP and the projection (physical units)
 PENALTY_FIELDS = ("phi", "u", "jc", "jdot_qd", "minv_a")
 EVAL_FIELDS = ("traj", "t", "env")  # carried in validation/test batches for per-trajectory metrics
+# Carried in test batches alone, in float64: the tip's translational Jacobian of every row (``tip_jacobian``).
+TEST_FIELDS = ("j_tip",)
 
 
 class TensorBatches:
@@ -164,7 +167,7 @@ class ContactDataModule(L.LightningDataModule):
         self.shuffle_seeds = [int(seed) for seed in shuffle_seeds]
         self.steps_per_block = int(steps_per_block)
         self.prior = None if prior is None else {"error": float(prior["error"]), "seed": int(prior["seed"])}
-        self._scenes: dict = {}  # env name -> its compiled scene, for the prior's terms
+        self._scenes: dict = {}  # env name -> its compiled scene, for the prior's terms and the tip's Jacobian
         self.env_names = list(dict.fromkeys([*self.train_envs, *self.test_envs]))
         # Split before loading anything, so a bad split is reported before data generation or training.
         self.splits: dict[str, Split] = {
@@ -227,7 +230,7 @@ class ContactDataModule(L.LightningDataModule):
         raw = {
             "train": [self._rows(name, self.splits[name].train) for name in self.train_envs],
             "val": [self._rows(name, self.splits[name].val) for name in self.train_envs],
-            "test": [self._rows(name, self.splits[name].test) for name in self.test_envs],
+            "test": [self._rows(name, self.splits[name].test, tip=True) for name in self.test_envs],
         }
         raw = {part: {k: np.concatenate([r[k] for r in rows]) for k in rows[0]} for part, rows in raw.items()}
         x_train = torch.from_numpy(raw["train"]["x"])
@@ -241,13 +244,12 @@ class ContactDataModule(L.LightningDataModule):
             tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
             tensors["x"] = self.normaliser.normalise_x(tensors["x"])
             tensors["y"] = self.normaliser.normalise_y(tensors["y"])
-            keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ())
+            keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ()) + TEST_FIELDS
             keep += PRIOR_FIELDS if self.prior is not None else ()
-            self.parts[part] = {
-                k: v.to(torch.long if k in ("traj", "env") else torch.float32) for k, v in tensors.items() if k in keep
-            }
+            dtypes = {"traj": torch.long, "env": torch.long, "j_tip": torch.float64}
+            self.parts[part] = {k: v.to(dtypes.get(k, torch.float32)) for k, v in tensors.items() if k in keep}
 
-    def _rows(self, name: str, trajectories: np.ndarray) -> dict[str, np.ndarray]:
+    def _rows(self, name: str, trajectories: np.ndarray, *, tip: bool = False) -> dict[str, np.ndarray]:
         a = self.datasets[name].arrays
         traj = a["traj"].astype(np.int64)
         n_stored = int(traj.max()) + 1 if traj.size else 0
@@ -268,13 +270,31 @@ class ContactDataModule(L.LightningDataModule):
         rows["traj"] = self.env_names.index(name) * 1_000_000 + traj[mask]
         if self.prior is not None:
             rows.update(self._prior_terms(name, a["q"][mask], a["qd"][mask], a["tau"][mask], a["jc"][mask]))
+        if tip:
+            rows["j_tip"] = self._tip_jacobian(name, a["q"][mask], a["phi"][mask], a["jc"][mask])
         return rows
+
+    def _scene(self, name: str):
+        if name not in self._scenes:  # one scene (and so one cached prior) per env, for all three parts
+            self._scenes[name] = build_scene(self.envs[name])
+        return self._scenes[name]
+
+    def _tip_jacobian(self, name: str, q: np.ndarray, phi: np.ndarray, jc: np.ndarray) -> np.ndarray:
+        """The tip's translational Jacobian (N, 3, n) of env ``name`` at these samples, float64.
+
+        In contact the recorded J_c as the batches carry it (float32), so the tip's acceleration error in
+        contact is the one the penalty sees; where the tip is free (J_c is recorded as zero) MuJoCo's own
+        (``pgnn.sim.authority.tip_jacobians``), so ``tip_acc_rms`` is defined on every test set.
+        """
+        j_tip = jc.astype(np.float32).astype(np.float64)
+        free = phi.astype(np.float32) < 0.5  # the batches' phi, as every metric reads it
+        if free.any():
+            j_tip[free] = tip_jacobians(self._scene(name), q[free])
+        return j_tip
 
     def _prior_terms(self, name: str, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, jc: np.ndarray) -> dict:
         """``prior_qdd`` (N, n) and ``minv_jct`` (N, n, 3) of env ``name``'s prior at these samples (float64)."""
-        if name not in self._scenes:  # one scene (and so one cached prior) per env, for all three parts
-            self._scenes[name] = build_scene(self.envs[name])
-        prior = rigid_body_prior(self._scenes[name], error=self.prior["error"], seed=self.prior["seed"])
+        prior = rigid_body_prior(self._scene(name), error=self.prior["error"], seed=self.prior["seed"])
         minv, h = prior.terms(q, qd)
         return {
             "prior_qdd": np.einsum("bij,bj->bi", minv, tau + h),

@@ -17,13 +17,14 @@ from pgnn.data.datamodule import ContactDataModule
 from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.scoring import pooled_nmse, score_test_outputs
 from pgnn.sim import Predict, Scene, build_scene
-from pgnn.sim.authority import CONTACT_KEYS, STATES_PER_ENV, Authority, tip_jacobians
+from pgnn.sim.authority import CONTACT_KEYS, STATES_PER_ENV, Authority
 
 PredictIn = Callable[[str, Scene], Predict]  # (env name, its scene) -> the model in that env
 
 
 class ControlTruth:
-    """MuJoCo's side of a data module's test metrics: the tip Jacobian of every test row, one ``Authority`` per env.
+    """MuJoCo's side of a data module's test metrics: one ``Authority`` per env (the tip Jacobian of every test row
+    is the data module's, ``parts["test"]["j_tip"]``, which the members' own test metrics read too).
 
     Args:
         datamodule: A set-up ``ContactDataModule``.
@@ -34,20 +35,15 @@ class ControlTruth:
         rows = datamodule.parts["test"]
         inputs = physical_inputs(datamodule, part="test")
         env = rows["env"].cpu().numpy()
-        phi = rows["phi"].cpu().numpy()
-        j_tip = rows["jc"].cpu().double().numpy().copy()  # the recorded contact Jacobian in contact
         self.env_names = datamodule.env_names
         self.authorities: dict[int, Authority] = {}
         for e in np.unique(env).tolist():
             name = self.env_names[e]
             at = env == e
             scene = build_scene(datamodule.envs[name])
-            free = at & (phi < 0.5)
-            j_tip[free] = tip_jacobians(scene, inputs["q"][free])  # jc is zero where phi = 0
             contact = {k: rows[k][at].cpu().double().numpy() for k in CONTACT_KEYS}
             state = {f: inputs[f][at] for f in ("q", "qd", "tau")}
             self.authorities[e] = Authority(scene, datamodule.envs[name], name, **state, contact=contact, count=count)
-        self.j_tip = torch.from_numpy(j_tip)
 
     def score(self, out: dict[str, Tensor], predict_in: PredictIn, *, second_order: bool) -> dict:
         """The test metrics of one model: ``score_test_outputs`` with the tip Jacobian, plus the control metrics.
@@ -62,7 +58,7 @@ class ControlTruth:
             (median over the subsampled states) and ``off_path_nmse`` (pooled nMSE over the moved
             states) of the whole test set and of each environment.
         """
-        test = score_test_outputs({**out, "j_tip": self.j_tip.to(out["jc"].device)}, second_order=second_order)
+        test = score_test_outputs(out, second_order=second_order)
         errors, preds, labels = [], [], []
         for e, authority in self.authorities.items():
             predict = predict_in(self.env_names[e], authority.scene)
