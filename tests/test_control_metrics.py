@@ -16,7 +16,7 @@ from pgnn.modules.predictors import baseline_predict
 from pgnn.modules.scoring import pooled_nmse, score_predictions
 from pgnn.sim import build_scene, mujoco_predictor
 from pgnn.sim.harness import _kinematics, _Stepping
-from pgnn.training.control import ControlTruth
+from pgnn.training.control import ControlTruth, control_scores
 
 STATES = 16  # per env: the metrics' subsample, small to keep the tests fast
 
@@ -216,6 +216,32 @@ def test_perturbations_are_seeded_sized_and_keep_contact_states_at_their_depth(d
 
 
 # ---- wiring: what a run records --------------------------------------------------------------
+
+
+def test_the_contact_jacobian_error_is_the_median_over_in_contact_states_alone():
+    errors, phi = np.array([0.0, 0.0, 0.0, 0.5, 0.7]), np.array([0.0, 0.0, 0.0, 1.0, 1.0])
+    label = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    scores = control_scores(errors, phi, label.copy(), label)
+    assert scores["tau_jacobian_error"] == 0.0  # three of five states free
+    assert scores["tau_jacobian_error_contact"] == pytest.approx(0.6)
+    assert scores["off_path_nmse"] == 0.0
+    assert math.isnan(control_scores(errors, np.zeros(5), label, label)["tau_jacobian_error_contact"])
+
+
+def test_rigid_bodys_jacobian_error_is_its_contact_error_where_the_tip_touches(dm):
+    control = ControlTruth(dm, count=8 * STATES)  # enough states that some are in contact
+    scores = control.score(
+        baseline_test_outputs("rigid_body", dm),
+        lambda env, scene: baseline_predict("rigid_body", dm, env=env),
+        second_order=False,
+    )
+    # the 45° test set is mostly free, where the contact-free prior is exact: the median over every state is ~0,
+    # while in contact it misses the contact force's share of the response (a few per cent, as on the flat plane)
+    (authority_45,) = control.authorities.values()  # the one test env
+    phi = authority_45.contact["phi"]
+    assert 0 < (phi > 0.5).sum() < 0.5 * phi.size
+    assert scores["tau_jacobian_error"] < 1e-9
+    assert 0.01 < scores["tau_jacobian_error_contact"] < 0.5
 
 
 def test_test_authority_scores_every_env_and_the_whole_test_set(dm):

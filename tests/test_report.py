@@ -729,13 +729,14 @@ def test_results_csv_has_excitation_prior_error_and_the_control_metrics(sweep, t
     text = report([sweep], tmp_path / "old").read_text()
     assert "nMSE pooled" not in text and "∂q̈/∂τ error" not in text
     header = next(csv.reader((tmp_path / "old" / "results.csv").open()))
-    assert header[9:18] == [
+    assert header[9:19] == [
         "excitation",
         "prior_error",
         "nmse_pooled",
         "tip_acc_rms",
         "tip_acc_normal_rms",
         "tau_jacobian_error",
+        "tau_jacobian_error_contact",
         "off_path_nmse",
         "nmse",
         "mse_phys",

@@ -26,6 +26,7 @@ CSV_COLUMNS = (
     "tip_acc_rms",
     "tip_acc_normal_rms",
     "tau_jacobian_error",
+    "tau_jacobian_error_contact",
     "off_path_nmse",
     "nmse",
     "mse_phys",

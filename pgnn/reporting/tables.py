@@ -43,6 +43,7 @@ METRICS = {
     "nmse_pooled": "nMSE pooled",
     "tip_acc_rms": "tip acc. RMS (m/s²)",
     "tau_jacobian_error": "∂q̈/∂τ error",
+    "tau_jacobian_error_contact": "∂q̈/∂τ error, contact",
     "off_path_nmse": "off-path nMSE",
     "tip_acc_normal_rms": "tip normal acc. RMS, contact (m/s²)",
     "nmse": "nMSE",

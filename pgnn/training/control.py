@@ -7,6 +7,7 @@ through its ``Predict`` (``pgnn.modules.predictors``): nothing here knows what k
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -54,23 +55,36 @@ class ControlTruth:
             second_order: As ``score_test_outputs``.
 
         Returns:
-            ``score_test_outputs``'s metrics (``per_env`` keyed by env index) with ``tau_jacobian_error``
-            (median over the subsampled states) and ``off_path_nmse`` (pooled nMSE over the moved
+            ``score_test_outputs``'s metrics (``per_env`` keyed by env index) with ``control_scores``'s:
+            ``tau_jacobian_error`` (median over the subsampled states; ``..._contact`` over those in contact) and
+            ``off_path_nmse`` (pooled nMSE over the moved
             states) of the whole test set and of each environment.
         """
         test = score_test_outputs(out, second_order=second_order)
-        errors, preds, labels = [], [], []
+        errors, phis, preds, labels = [], [], [], []
         for e, authority in self.authorities.items():
             predict = predict_in(self.env_names[e], authority.scene)
             errors.append(authority.jacobian_errors(predict))
+            phis.append(authority.contact["phi"])
             preds.append(authority.off_path_prediction(predict))
             labels.append(authority.moved_qacc)
-            test["per_env"][e].update(_control_scores(errors[-1], preds[-1], labels[-1]))
-        test.update(_control_scores(np.concatenate(errors), np.concatenate(preds), np.concatenate(labels)))
+            test["per_env"][e].update(control_scores(errors[-1], phis[-1], preds[-1], labels[-1]))
+        test.update(control_scores(*(np.concatenate(a) for a in (errors, phis, preds, labels))))
         return test
 
 
-def _control_scores(errors: np.ndarray, pred: np.ndarray, label: np.ndarray) -> dict[str, float]:
+def control_scores(errors: np.ndarray, phi: np.ndarray, pred: np.ndarray, label: np.ndarray) -> dict[str, float]:
+    """The control metrics from the per-state ∂q̈/∂τ errors, the states' φ and the off-path predictions and labels.
+
+    ``tau_jacobian_error`` is the median over every state; ``tau_jacobian_error_contact`` over the in-contact
+    states alone (NaN without any): where most states are free, a model with an exact prior scores ~0 on the
+    first whatever its contact part does, and the second says how it does in contact.
+    """
     with np.errstate(invalid="ignore", over="ignore"):
         off_path = pooled_nmse(torch.from_numpy(pred), torch.from_numpy(label))
-    return {"tau_jacobian_error": float(np.median(errors)), "off_path_nmse": off_path}
+    contact = errors[phi > 0.5]
+    return {
+        "tau_jacobian_error": float(np.median(errors)),
+        "tau_jacobian_error_contact": float(np.median(contact)) if contact.size else math.nan,
+        "off_path_nmse": off_path,
+    }

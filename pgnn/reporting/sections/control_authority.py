@@ -12,7 +12,7 @@ from pgnn.reporting.sections.base import Scope, Section, cell_text
 from pgnn.reporting.sections.one_step_map import map_cells
 from pgnn.reporting.tables import METRICS, SCENARIO_LABELS, Cell, model_label
 
-COLUMNS = ("tau_jacobian_error", "off_path_nmse")
+COLUMNS = ("tau_jacobian_error", "tau_jacobian_error_contact", "off_path_nmse")
 
 
 class ControlAuthority(Section):
@@ -40,8 +40,9 @@ def control_authority_markdown(cells: list[Cell]) -> list[str]:
         "that ignores τ (the constant predictor). Off-path nMSE: nMSE pooled on test states moved off the "
         'recorded path, labelled by MuJoCo (docs/training.md "Control metrics"). Each cell: mean over seeds '
         "[95 % CI]. The median mixes in-contact and free states: where most test states are free (the 45° "
-        "plane), a model whose prior is exact scores near 0 whatever its contact part does, so read it with the "
-        "closed-loop map. Rows as in the one-step map.",
+        "plane), a model whose prior is exact scores near 0 whatever its contact part does; ∂q̈/∂τ error, "
+        "contact, is the median over the in-contact states alone (— for runs that predate it). Rows as in the "
+        "one-step map.",
         "",
         "| regime | Environment | Model | seeds | " + " | ".join(METRICS[m] for m in columns) + " |",
         "|---|---|---|---|" + "---|" * len(columns),
