@@ -86,7 +86,7 @@ def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs,
 
 SECOND_EDITION = {  # part -> (jobs, what it sweeps besides regime, excitation, scenario, model)
     "second_edition": (800, ("seed",)),
-    "second_edition_prior": (3600, ("model.prior.error", "seed")),
+    "second_edition_prior": (4800, ("model.prior.error", "seed")),
     "second_edition_baselines": (80, ()),
     "second_edition_data_efficiency": (640, ("data.train_trajectories", "seed")),
 }
@@ -107,4 +107,4 @@ def test_the_second_editions_parts_share_one_sweep_dir_with_a_directory_per_job(
     for key, value in job.items():
         name = {"model.prior.error": "prior_error", "data.train_trajectories": "train_trajectories"}.get(key, key)
         assert f"{name}={value}" in subdir.split(","), (key, subdir)
-    assert ("prior_error=none" in subdir) == (job["model"] not in ("residual", "residual_pgnn", "contact_force"))
+    assert ("prior_error=none" in subdir) == (job["model"] not in ("residual", "residual_pgnn", "contact_force", "contact_force_pgnn"))
