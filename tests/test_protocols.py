@@ -107,4 +107,5 @@ def test_the_second_editions_parts_share_one_sweep_dir_with_a_directory_per_job(
     for key, value in job.items():
         name = {"model.prior.error": "prior_error", "data.train_trajectories": "train_trajectories"}.get(key, key)
         assert f"{name}={value}" in subdir.split(","), (key, subdir)
-    assert ("prior_error=none" in subdir) == (job["model"] not in ("residual", "residual_pgnn", "contact_force", "contact_force_pgnn"))
+    on_prior = ("residual", "residual_pgnn", "contact_force", "contact_force_pgnn")
+    assert ("prior_error=none" in subdir) == (job["model"] not in on_prior)
