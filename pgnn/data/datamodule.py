@@ -244,7 +244,8 @@ class ContactDataModule(L.LightningDataModule):
             tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
             tensors["x"] = self.normaliser.normalise_x(tensors["x"])
             tensors["y"] = self.normaliser.normalise_y(tensors["y"])
-            keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ()) + TEST_FIELDS
+            keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ())
+            keep += TEST_FIELDS if part == "test" else ()
             keep += PRIOR_FIELDS if self.prior is not None else ()
             dtypes = {"traj": torch.long, "env": torch.long, "j_tip": torch.float64}
             self.parts[part] = {k: v.to(dtypes.get(k, torch.float32)) for k, v in tensors.items() if k in keep}
