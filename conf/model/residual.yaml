@@ -11,3 +11,4 @@ structure: residual        # pgnn/modules/structure.py: residual | contact_force
 prior:
   error: 0.0               # relative error of every link's mass, inertia and centre of mass (pgnn/sim/prior.py)
   seed: 0                  # seeds that error: the same perturbed robot for every training seed
+  wall_hz: null            # null: no wall; a frequency (Hz): the plane as a rigid wall below the data (pgnn/modules/wall.py)

@@ -47,6 +47,9 @@ PENALTY_FIELDS = ("phi", "u", "jc", "jdot_qd", "minv_a")
 EVAL_FIELDS = ("traj", "t", "env")  # carried in validation/test batches for per-trajectory metrics
 # Carried in test batches alone, in float64: the tip's translational Jacobian of every row (``tip_jacobian``).
 TEST_FIELDS = ("j_tip",)
+# Carried for a structured model: the tip's signed distance to the plane (m) and normal velocity uᵀJ_c q̇ (m/s),
+# which the wall reads (pgnn.modules.wall); float64, so a row at the floor compares with it exactly.
+WALL_FIELDS = ("tip_dist", "tip_vn")
 
 
 class TensorBatches:
@@ -239,7 +242,7 @@ class ContactDataModule(L.LightningDataModule):
         self.normaliser.fit(x_train, y_train)
         if self.prior is not None:
             train = {k: torch.from_numpy(raw["train"][k]) for k in ("y", *PRIOR_FIELDS, "jc", "u", "phi")}
-            self.normaliser.fit_prior(*train.values())
+            self.normaliser.fit_prior(*train.values(), tip_dist=torch.from_numpy(raw["train"]["tip_dist"]))
         for part, arrays in raw.items():
             tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
             tensors["x"] = self.normaliser.normalise_x(tensors["x"])
@@ -247,7 +250,9 @@ class ContactDataModule(L.LightningDataModule):
             keep = ("x", "y", *PENALTY_FIELDS) + (EVAL_FIELDS if part != "train" else ())
             keep += TEST_FIELDS if part == "test" else ()
             keep += PRIOR_FIELDS if self.prior is not None else ()
+            keep += WALL_FIELDS if self.prior is not None and part != "train" else ()  # the wall never acts there
             dtypes = {"traj": torch.long, "env": torch.long, "j_tip": torch.float64}
+            dtypes.update({f: torch.float64 for f in WALL_FIELDS})
             self.parts[part] = {k: v.to(dtypes.get(k, torch.float32)) for k, v in tensors.items() if k in keep}
 
     def _rows(self, name: str, trajectories: np.ndarray, *, tip: bool = False) -> dict[str, np.ndarray]:
@@ -271,6 +276,8 @@ class ContactDataModule(L.LightningDataModule):
         rows["traj"] = self.env_names.index(name) * 1_000_000 + traj[mask]
         if self.prior is not None:
             rows.update(self._prior_terms(name, a["q"][mask], a["qd"][mask], a["tau"][mask], a["jc"][mask]))
+            rows["tip_dist"] = a["tip_dist"][mask]
+            rows["tip_vn"] = np.einsum("bi,bij,bj->b", a["u"][mask], a["jc"][mask], a["qd"][mask])
         if tip:
             rows["j_tip"] = self._tip_jacobian(name, a["q"][mask], a["phi"][mask], a["jc"][mask])
         return rows

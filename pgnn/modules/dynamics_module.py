@@ -18,9 +18,11 @@ from pgnn.errors import CheckpointError
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.member_group import MemberGroup
+from pgnn.modules.member_step import mass_direction
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
 from pgnn.modules.structure import EXTRA_PARAMETERS, structured_qdd
+from pgnn.modules.wall import normal_velocity, wall_qdd
 
 
 class DynamicsModule(nn.Module):
@@ -114,6 +116,7 @@ class DynamicsModule(nn.Module):
         jdot_qd: Tensor | None = None,
         prior_qdd: Tensor | None = None,
         minv_jct: Tensor | None = None,
+        tip_dist: Tensor | None = None,
     ) -> Tensor:
         """Joint accelerations in rad/s^2 from physical inputs.
 
@@ -126,6 +129,8 @@ class DynamicsModule(nn.Module):
                 its prediction onto the constraint with them.
             prior_qdd, minv_jct: (B, 7) the rigid-body prior's q̈ at (q, qd, tau) and (B, 7, 3) its
                 M⁻¹J_cᵀ (``pgnn.sim.prior``, with ``self.prior``): needed by a structured model only.
+            tip_dist: (B,) the tip's signed distance to the plane, m: needed (with ``jc`` and ``jdot_qd``)
+                by a model with a wall only (``model.prior.wall_hz``, ``pgnn.modules.wall``).
 
         Returns:
             (B, 7) q̈ in rad/s^2.
@@ -139,19 +144,44 @@ class DynamicsModule(nn.Module):
             qdd = self._structured(q, qd, tau, u, phi, prior_qdd=prior_qdd, minv_jct=minv_jct)
         else:
             qdd = PhysicalDynamics(self.net, self.normaliser)(*(t.to(device) for t in (q, qd, tau, u, phi)))
-        if self.projection is None:
+        if self.projection is not None:
+            qdd = self._project(qdd, u, phi, jc=jc, minv_a=minv_a, jdot_qd=jdot_qd, minv_jct=minv_jct)
+        wall_hz = (self.prior or {}).get("wall_hz")
+        if wall_hz is None:
             return qdd
+        if jc is None or jdot_qd is None or tip_dist is None:
+            raise ValueError("a model with a wall needs jc, jdot_qd and tip_dist (pgnn.modules.wall)")
+        f64 = {"device": device, "dtype": torch.float64}
+        jc, u, phi, jdot_qd, tip_dist = (t.to(**f64) for t in (jc, u, phi, jdot_qd, tip_dist))
+        out = wall_qdd(
+            qdd.to(**f64),
+            tip_dist=tip_dist,
+            tip_vn=normal_velocity(qd.to(**f64), u=u, jc=jc),
+            u=u,
+            jc=jc,
+            phi=phi,
+            jdot_qd=jdot_qd,
+            direction=mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
+            floor=self.normaliser.dist_floor,
+            wall_hz=wall_hz,
+        )
+        return out.to(qdd.dtype)
+
+    def _project(self, qdd, u, phi, *, jc, minv_a, jdot_qd, minv_jct) -> Tensor:
+        """A projected model's q̈ moved onto the constraint (``losses.project_onto_contact``)."""
+        device = qdd.device
         if jc is None or minv_a is None:
             raise ValueError("a projected model's predict needs jc and minv_a (its projection's J_c and M⁻¹J_cᵀu)")
         jc, minv_a, u, phi = (t.to(device) for t in (jc, minv_a, u, phi))
         second = self.hparams.get("second_order", False)
         if second and jdot_qd is None:
             raise ValueError("a second-order projected model's predict needs jdot_qd")
-        direction = (
-            torch.matmul(jc.transpose(-1, -2), u.unsqueeze(-1)).squeeze(-1)
-            if self.projection == "euclidean"
-            else minv_a
-        )
+        if self.projection == "euclidean":
+            direction = torch.matmul(jc.transpose(-1, -2), u.unsqueeze(-1)).squeeze(-1)
+        elif self.structure is not None:  # the model's own mass matrix: its prior's (member_step.mass_direction)
+            direction = mass_direction({"minv_jct": minv_jct.to(device=device, dtype=qdd.dtype), "u": u.to(qdd.dtype)})
+        else:
+            direction = minv_a
         return losses.project_onto_contact(
             qdd=qdd, u=u, jc=jc, phi=phi, direction=direction, jdot_qd=jdot_qd.to(device) if second else None
         )

@@ -3,9 +3,9 @@
 A mixin of ``pgnn.modules.member_group.MemberGroup`` (the Lightning hooks ``validation_step``,
 ``test_step`` and their epoch ends), kept apart from training. Predictions are standardised q̈ as
 each member was trained: through its structure (``pgnn.modules.structure``) and, where it
-projects, its projection. ``val/mse`` is the MSE of standardised q̈ for every model (a residual
-model's included, though it trains on its scaled residual), so early stopping and the validation
-curves of all models are in one unit.
+projects, its projection, and its wall where it has one (``pgnn.modules.wall``). ``val/mse`` is
+the MSE of standardised q̈ for every model (a residual model's included, though it trains on its
+scaled residual), so early stopping and the validation curves of all models are in one unit.
 """
 
 from __future__ import annotations
@@ -14,9 +14,12 @@ import torch
 from torch import Tensor
 
 from pgnn.modules import losses
-from pgnn.modules.member_step import predictions, project
+from pgnn.modules.member_step import mass_direction, predictions, project
 from pgnn.modules.scoring import score_test_outputs, validation_metrics
 from pgnn.modules.structure import residual_weights
+from pgnn.modules.wall import wall_qdd
+
+WALL_INPUTS = ("tip_dist", "tip_vn", "u", "jc", "phi", "jdot_qd", "minv_jct")  # what the wall reads of a batch
 
 
 class MemberEvaluation:
@@ -30,11 +33,24 @@ class MemberEvaluation:
             params = list(self.net.parameters())
             stacked = {**batch, "x": batch["x"].expand(self.k, *batch["x"].shape)}
             pred = predictions(params, stacked, self.settings.variants, self.normaliser.structure_stats())
-        if not bool(projected.any()):
+        if bool(projected.any()):
+            keys = ("u", "jc", "phi", "jdot_qd", "minv_a", "minv_jct")  # minv_jct: a structured model's own M
+            shared = {key: batch[key].expand(self.k, *batch[key].shape) for key in keys if key in batch}
+            settings = {**self.member_settings(), "projected": projected}
+            pred = project(pred, shared, settings, self.normaliser.y_mean, self.normaliser.y_std)
+        wall_hz = (self.hparams.get("prior") or {}).get("wall_hz")
+        if wall_hz is None:
             return pred
-        shared = {key: batch[key].expand(self.k, *batch[key].shape) for key in ("u", "jc", "phi", "jdot_qd", "minv_a")}
-        settings = {**self.member_settings(), "projected": projected}
-        return project(pred, shared, settings, self.normaliser.y_mean, self.normaliser.y_std)
+        norm = self.normaliser
+        rows = {key: batch[key].double().expand(self.k, *batch[key].shape) for key in WALL_INPUTS}
+        qdd = wall_qdd(
+            norm.denormalise_y(pred).double(),
+            **{key: rows[key] for key in WALL_INPUTS if key != "minv_jct"},
+            direction=mass_direction(rows),
+            floor=norm.dist_floor,
+            wall_hz=wall_hz,
+        )
+        return norm.normalise_y(qdd).to(pred.dtype)
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch

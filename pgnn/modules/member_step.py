@@ -124,18 +124,28 @@ def project(
 ) -> Tensor:
     """Projected members' standardised predictions onto ``s ≥ margin`` (``losses.project_onto_contact``).
 
-    In the mass-matrix metric (direction M⁻¹J_cᵀu, recorded as ``minv_a``) or, for ``euclidean``
-    members, the Euclidean one (J_cᵀu); with ``uᵀJ̇_c q̇`` for second-order members. Other members'
-    predictions are returned exactly as given.
+    In the mass-matrix metric (direction M⁻¹J_cᵀu) or, for ``euclidean`` members, the Euclidean one
+    (J_cᵀu); with ``uᵀJ̇_c q̇`` for second-order members. Other members' predictions are returned
+    exactly as given. The mass matrix is the model's own: MuJoCo's (recorded as ``minv_a``) for a
+    plain network, the prior's (``minv_jct`` u, with ``model.prior.error``) for a structured model,
+    whose batches carry ``minv_jct`` — so a wrong prior is not corrected with the true robot's M.
     """
     qdd = pred * y_std + y_mean
     a = torch.matmul(batch["jc"].transpose(-1, -2), batch["u"].unsqueeze(-1)).squeeze(-1)  # J_cᵀu
-    direction = torch.where(members["euclidean"].view(-1, 1, 1), a, batch["minv_a"])
+    direction = torch.where(members["euclidean"].view(-1, 1, 1), a, mass_direction(batch))
     jdot = torch.where(members["second_order"].view(-1, 1, 1), batch["jdot_qd"], torch.zeros_like(batch["jdot_qd"]))
     projected = losses.project_onto_contact(
         qdd=qdd, u=batch["u"], jc=batch["jc"], phi=batch["phi"], direction=direction, jdot_qd=jdot
     )
     return torch.where(members["projected"].view(-1, 1, 1), (projected - y_mean) / y_std, pred)
+
+
+def mass_direction(batch: dict[str, Tensor]) -> Tensor:
+    """(…, B, n) M⁻¹J_cᵀu of the model's own mass matrix: the prior's where ``batch`` has ``minv_jct``
+    (a structured model), else MuJoCo's recorded ``minv_a``."""
+    if "minv_jct" in batch:
+        return torch.matmul(batch["minv_jct"], batch["u"].unsqueeze(-1)).squeeze(-1)
+    return batch["minv_a"]
 
 
 def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None:

@@ -20,7 +20,9 @@ class Normaliser(nn.Module):
             force ``force_scale`` (N); set by ``fit_prior``. Such a model also holds ``x_varied``:
             an input column that never varied in training (φ and u on the flat plane, where every
             sample is in contact) is held at its training value, so a state the data never showed
-            (a lift-off) does not meet first-layer weights that never received a gradient.
+            (a lift-off) does not meet first-layer weights that never received a gradient. And
+            ``dist_floor``: the training data's deepest in-contact tip distance (m), the floor of
+            the wall (``pgnn.modules.wall``); -inf (no floor) in a checkpoint from before it.
     """
 
     def __init__(self, in_dim: int, out_dim: int, *, prior: bool = False) -> None:
@@ -35,6 +37,12 @@ class Normaliser(nn.Module):
             self.register_buffer("r_std", torch.ones(out_dim))
             self.register_buffer("force_scale", torch.ones(()))
             self.register_buffer("x_varied", torch.ones(in_dim, dtype=torch.bool))
+            self.register_buffer("dist_floor", torch.zeros((), dtype=torch.float64))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        if self.prior and prefix + "r_mean" in state_dict and prefix + "dist_floor" not in state_dict:
+            state_dict[prefix + "dist_floor"] = torch.tensor(-torch.inf, dtype=torch.float64)  # before the wall
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
     def fit(self, x: Tensor, y: Tensor) -> Normaliser:
@@ -53,13 +61,23 @@ class Normaliser(nn.Module):
 
     @torch.no_grad()
     def fit_prior(
-        self, y: Tensor, prior_qdd: Tensor, minv_jct: Tensor, jc: Tensor, u: Tensor, phi: Tensor
+        self,
+        y: Tensor,
+        prior_qdd: Tensor,
+        minv_jct: Tensor,
+        jc: Tensor,
+        u: Tensor,
+        phi: Tensor,
+        *,
+        tip_dist: Tensor | None = None,
     ) -> Normaliser:
         """Set a structured model's statistics from the training samples; returns self.
 
         Args:
             y: (N, n) physical targets q̈. prior_qdd: (N, n) the prior's q̈. minv_jct: (N, n, 3) M_prior⁻¹J_cᵀ.
             jc: (N, 3, n) contact Jacobian. u: (N, 3) contact normal. phi: (N,) contact flag.
+            tip_dist: (N,) the tip's signed distance to the plane, m; sets ``dist_floor``, their
+                minimum over the contact samples (0 without contact or without ``tip_dist``).
 
         ``force_scale`` is the RMS over contact samples of the normal force that explains the normal
         tip acceleration the prior misses: ``uᵀJ_c (q̈ − q̈_prior) / (uᵀ J_c M⁻¹J_cᵀ u)``; 1 N without contact.
@@ -75,6 +93,8 @@ class Normaliser(nn.Module):
             compliance = (u * torch.matmul(jc, torch.matmul(minv_jct, u.unsqueeze(-1))).squeeze(-1)).sum(-1)
             force = missed / compliance.clamp(min=1e-12)
             self.force_scale.copy_(force.pow(2).mean().sqrt().clamp(min=1e-6))
+            if tip_dist is not None:
+                self.dist_floor.copy_(tip_dist[contact].to(torch.float64).min())
         return self
 
     def structure_stats(self) -> dict[str, Tensor] | None:
@@ -87,6 +107,7 @@ class Normaliser(nn.Module):
             "r_mean": self.r_mean,
             "r_std": self.r_std,
             "force_scale": self.force_scale,
+            "dist_floor": self.dist_floor,
         }
 
     def normalise_x(self, x: Tensor) -> Tensor:

@@ -8,6 +8,7 @@ the given states in the run's scene (``pgnn.sim.prior``), so the caller only pas
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import torch
 
@@ -23,12 +24,15 @@ def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
 
     The contact geometry goes to the models that read it (projected and structured ones); a
     structured model's prior is evaluated at the given states in ``scene`` (``rigid_body_prior``,
-    with the model's ``prior``): NaN rows where a state is not finite.
+    with the model's ``prior``): NaN rows where a state is not finite. A model with a wall
+    (``model.prior.wall_hz``) also gets the tip's distance to ``scene``'s plane at each state.
     """
-    projected = network.projection is not None
+    walled = (network.prior or {}).get("wall_hz") is not None
+    contact_inputs = network.projection is not None or walled
     prior = None
     if network.structure is not None:
         prior = rigid_body_prior(scene, error=network.prior["error"], seed=network.prior["seed"])
+    kinematics = mujoco.MjData(scene.model) if walled else None
 
     def predict(
         q: np.ndarray,
@@ -42,7 +46,9 @@ def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
         jdot_qd: np.ndarray,
     ) -> np.ndarray:
         inputs = [_tensor(a) for a in (q, qd, tau, u, phi)]
-        contact = {"jc": _tensor(jc), "minv_a": _tensor(minv_a), "jdot_qd": _tensor(jdot_qd)} if projected else {}
+        contact = {"jc": _tensor(jc), "minv_a": _tensor(minv_a), "jdot_qd": _tensor(jdot_qd)} if contact_inputs else {}
+        if walled:
+            contact["tip_dist"] = torch.from_numpy(tip_distances(scene, kinematics, q))
         if prior is not None:
             minv, h = prior.terms(q, qd)
             prior_qdd = np.einsum("bij,bj->bi", minv, tau + h)
@@ -50,6 +56,17 @@ def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
         return network.predict(*inputs, **contact).double().numpy()
 
     return predict
+
+
+def tip_distances(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> np.ndarray:
+    """(B,) float64 signed distance of the cone's tip to the plane at each (B, nv) q, m (NaN where q is not
+    finite), as the dataset records ``tip_dist``; ``data`` is scratch of ``scene.model``."""
+    out = np.full(len(q), np.nan)
+    for b in np.flatnonzero(np.isfinite(q).all(axis=1)):
+        data.qpos[:] = q[b]
+        mujoco.mj_kinematics(scene.model, data)
+        out[b] = scene.plane.signed_distance(data.site_xpos[scene.tip_site])
+    return out
 
 
 def _tensor(a: np.ndarray) -> torch.Tensor:

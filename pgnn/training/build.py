@@ -55,9 +55,14 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
 
 
 def model_prior(cfg: DictConfig) -> dict | None:
-    """The model's rigid-body prior, ``{"error": ε, "seed": s}`` (``model.prior``); None for a model without one."""
+    """The model's rigid-body prior, ``{"error": ε, "seed": s}`` and ``wall_hz`` where set (``model.prior``);
+    None for a model without one."""
     prior = OmegaConf.select(cfg, "model.prior")
-    return None if prior is None else {"error": float(prior.error), "seed": int(prior.seed)}
+    if prior is None:
+        return None
+    wall_hz = prior.get("wall_hz")  # only where set: the hparams of a model without a wall are as before it
+    wall = {} if wall_hz is None else {"wall_hz": float(wall_hz)}
+    return {"error": float(prior.error), "seed": int(prior.seed), **wall}
 
 
 def build(cfg: DictConfig) -> tuple[MemberGroup, ContactDataModule]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import re
 from typing import Any
 
@@ -75,7 +76,7 @@ def check_config(cfg: DictConfig) -> None:
 
 
 def _check_prior(cfg: DictConfig) -> None:
-    """``model.structure`` and ``model.prior`` (error in [0, 1), an integer seed)."""
+    """``model.structure`` and ``model.prior`` (error in [0, 1), an integer seed, a wall's frequency or null)."""
     structure = OmegaConf.select(cfg, "model.structure")
     if structure is not None and structure not in STRUCTURES:
         raise ConfigError(f"model.structure = {structure!r} is invalid: allowed {list(STRUCTURES)} or null")
@@ -89,6 +90,16 @@ def _check_prior(cfg: DictConfig) -> None:
     if isinstance(error, bool) or not isinstance(error, (int, float)) or not 0 <= error < 1:
         raise ConfigError(f"model.prior.error = {error!r} is invalid: a relative error in [0, 1)")
     _int_at_least(cfg, "model.prior.seed", 0)
+    wall_hz = OmegaConf.select(cfg, "model.prior.wall_hz")
+    if wall_hz is None:
+        return
+    if isinstance(wall_hz, bool) or not isinstance(wall_hz, (int, float)) or not 0 < wall_hz < math.inf:
+        raise ConfigError(f"model.prior.wall_hz = {wall_hz!r} is invalid: a frequency > 0 in Hz, or null (no wall)")
+    if structure is None:
+        raise ConfigError(
+            "model.prior.wall_hz is set, but the wall (pgnn/modules/wall.py) belongs to a model on the prior "
+            "(model.structure: residual or contact_force); see conf/model/residual_wall.yaml"
+        )
 
 
 def _check_callbacks(cfg: DictConfig) -> None:

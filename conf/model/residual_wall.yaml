@@ -1,0 +1,13 @@
+# The residual model with the plane as a rigid wall below the training data's deepest penetration
+# (not the paper's model): q̈ = q̈_prior + r, and on an in-contact state deeper than any training one
+# the prediction moved (in the prior's mass-matrix metric: a force along the normal) to the nearest q̈
+# whose normal tip acceleration pulls the tip back up to that depth as a critically damped
+# spring-damper of natural frequency wall_hz would (pgnn/modules/wall.py). The wall never acts on the
+# training data, so the training is model=residual's; it acts where a rollout sinks deeper.
+defaults:
+  - residual
+  - _self_
+
+name: residual_wall
+prior:
+  wall_hz: 20.0            # ω = 2π·20 rad/s: 8 ms to settle, ω·Δt = 0.13 at the 1 kHz rollout step

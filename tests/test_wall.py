@@ -1,0 +1,118 @@
+"""The wall (model.prior.wall_hz, model=residual_wall): the plane as rigid below the training data's deepest
+penetration, checked against hand-worked cases, the recorded data and MuJoCo's closed loop.
+
+- below the floor an in-contact prediction is lifted, along M⁻¹J_cᵀu only, to the normal acceleration of
+  a critically damped spring-damper, and never lowered; above the floor, or free, it is left as it is;
+- the floor is the deepest in-contact tip distance of the training trajectories (read from the dataset);
+- in MuJoCo's closed loop the rigid-body prior alone sinks millimetres into the plane; with the wall the
+  same model stays within a few hundredths of a millimetre of the floor, and tracks as it did.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from helpers.configs import TINY_ENV, compose_train
+
+from pgnn.errors import ConfigError
+from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.predictors import network_predictor
+from pgnn.modules.wall import wall_qdd
+from pgnn.sim import build_scene
+from pgnn.sim.evaluation import evaluate_model
+from pgnn.training import build
+from pgnn.training.checks import check_config
+
+ENV = "flat_horizontal"
+
+
+def _cfg(data_dir, *overrides):
+    return compose_train(f"paths.data_dir={data_dir}", *TINY_ENV, "trainer.compile=false", *overrides)
+
+
+def test_the_wall_lifts_a_row_below_the_floor_to_the_spring_damper_and_leaves_the_others():
+    """Two joints, the tip moving with joint 2 along the normal y: s = q̈₂ + (J̇q̇)_y; M = diag(2, 4), so
+    M⁻¹J_cᵀu = (0, 1/4) and the lift moves q̈₂ alone."""
+    f64 = torch.float64
+    rows = 5
+    jc = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]], dtype=f64).expand(rows, 3, 2)
+    u = torch.tensor([0.0, 1.0, 0.0], dtype=f64).expand(rows, 3)
+    direction = torch.tensor([0.0, 0.25], dtype=f64).expand(rows, 2)
+    jdot_qd = torch.tensor([0.0, 0.5, 0.0], dtype=f64).expand(rows, 3)
+    floor = torch.tensor(-1e-4, dtype=f64)
+    # rows: sinking and deep; deep but already pushed out hard; above the floor; free; deep, moving out
+    tip_dist = torch.tensor([-3e-4, -3e-4, -0.5e-4, -3e-4, -3e-4], dtype=f64)
+    tip_vn = torch.tensor([-0.01, -0.01, -0.01, -0.01, 0.2], dtype=f64)
+    phi = torch.tensor([1.0, 1.0, 1.0, 0.0, 1.0], dtype=f64)
+    qdd = torch.tensor([[3.0, -1.0], [3.0, 50.0], [3.0, -1.0], [3.0, -1.0], [3.0, -1.0]], dtype=f64)
+    out = wall_qdd(
+        qdd, tip_dist=tip_dist, tip_vn=tip_vn, u=u, jc=jc, phi=phi, jdot_qd=jdot_qd,
+        direction=direction, floor=floor, wall_hz=10.0,
+    )  # fmt: skip
+    omega = 2 * math.pi * 10.0
+    target0 = omega**2 * 2e-4 + 2 * omega * 0.01  # ω²(floor − d) − 2ω v_n, by hand: 2.0462 m/s²
+    assert out[0, 1].item() + 0.5 == pytest.approx(target0, rel=1e-12)
+    target4 = omega**2 * 2e-4 - 2 * omega * 0.2  # -24.343: moving out fast enough, s = -0.5 already above it
+    assert target4 < -1.0 + 0.5
+    np.testing.assert_array_equal(out[:, 0].numpy(), qdd[:, 0].numpy())  # only along M⁻¹J_cᵀu
+    np.testing.assert_array_equal(out[1:].numpy(), qdd[1:].numpy())
+
+
+def test_the_floor_is_the_deepest_in_contact_tip_distance_of_the_training_trajectories(data_dir):
+    _, datamodule = build(_cfg(data_dir, "model=residual_wall"))
+    arrays = datamodule.datasets[ENV].arrays
+    train = np.isin(arrays["traj"], datamodule.splits[ENV].train) & (arrays["phi"] > 0.5)
+    assert datamodule.normaliser.dist_floor.item() == float(arrays["tip_dist"][train].min())
+    assert datamodule.normaliser.dist_floor.item() < 0  # MuJoCo's soft contact lets the tip sink a little
+    test = datamodule.parts["test"]  # the test part carries what the wall reads, as recorded
+    test_rows = np.isin(arrays["traj"], datamodule.splits[ENV].test)
+    np.testing.assert_array_equal(test["tip_dist"].numpy(), arrays["tip_dist"][test_rows])
+    assert "tip_dist" not in datamodule.parts["train"]  # where the wall never acts
+
+
+def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(data_dir):
+    """A residual model whose residual is zero is the rigid-body prior; rolled out it sinks into the flat
+    plane (no contact force holds it). With the wall it stays near the floor and tracks no worse."""
+    module, datamodule = build(_cfg(data_dir, "model=residual_wall"))
+    last = module.net.n_layers - 1
+    norm = module.normaliser
+    with torch.no_grad():
+        getattr(module.net, f"weight{last}").zero_()
+        getattr(module.net, f"bias{last}").copy_((-norm.r_mean / norm.r_std).to(torch.float32).expand(1, 1, -1))
+    walled = DynamicsModule.from_group(module, 0)
+    plain = DynamicsModule.from_group(module, 0)
+    plain.hparams["prior"] = {k: v for k, v in plain.hparams["prior"].items() if k != "wall_hz"}
+    scene = build_scene(datamodule.envs[ENV])
+    common = {
+        "env_cfg": datamodule.envs[ENV],
+        "arrays": datamodule.datasets[ENV].arrays,
+        "trajectories": [int(datamodule.splits[ENV].test[0])],
+    }
+    sinking = evaluate_model(predict=network_predictor(plain, scene), **common)["trajectories"][0]
+    held = evaluate_model(predict=network_predictor(walled, scene), **common)["trajectories"][0]
+    floor_mm = -1e3 * norm.dist_floor.item()
+    assert sinking["penetration_max_mm"] > floor_mm + 0.5  # the prior alone: ~mm into the plane
+    assert held["penetration_max_mm"] < floor_mm + 0.05
+    assert not held["diverged"]
+    assert held["tracking_rms_mm"] < sinking["tracking_rms_mm"] + 0.05
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("model.prior.wall_hz=0", "model.prior.wall_hz = 0"),
+        ("model.prior.wall_hz=-5", "model.prior.wall_hz = -5"),
+        ("model.prior.wall_hz=true", "model.prior.wall_hz = True"),
+    ],
+)
+def test_a_bad_wall_is_refused(override, message):
+    with pytest.raises(ConfigError, match=message.replace("+", r"\+")):
+        check_config(compose_train(*TINY_ENV, "model=residual_wall", override))
+
+
+def test_a_wall_without_a_prior_model_is_refused():
+    with pytest.raises(ConfigError, match="belongs to a model on the prior"):
+        check_config(compose_train(*TINY_ENV, "model=rigid_body", "+model.prior.wall_hz=20"))
