@@ -4,6 +4,8 @@ penetration, checked against hand-worked cases, the recorded data and MuJoCo's c
 - below the floor an in-contact prediction is lifted, along M⁻¹J_cᵀu only, to the normal acceleration of
   a critically damped spring-damper, and never lowered; above the floor, or free, it is left as it is;
 - the floor is the deepest in-contact tip distance of the training trajectories (read from the dataset);
+- a run with the wall trains exactly as one without it (the same weights from the same seed);
+- a structured model's mass-metric projection moves along its prior's M⁻¹J_cᵀu (its own mass matrix);
 - in MuJoCo's closed loop the rigid-body prior alone sinks millimetres into the plane; with the wall the
   same model stays within a few hundredths of a millimetre of the floor, and tracks as it did.
 """
@@ -15,14 +17,16 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers.configs import TINY_ENV, compose_train
+from helpers.configs import TINY_ENV, compose_train, run
 
 from pgnn.errors import ConfigError
+from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.predictors import network_predictor
 from pgnn.modules.wall import wall_qdd
 from pgnn.sim import build_scene
 from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.prior import rigid_body_prior
 from pgnn.training import build
 from pgnn.training.checks import check_config
 
@@ -73,15 +77,21 @@ def test_the_floor_is_the_deepest_in_contact_tip_distance_of_the_training_trajec
     assert "tip_dist" not in datamodule.parts["train"]  # where the wall never acts
 
 
-def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(data_dir):
-    """A residual model whose residual is zero is the rigid-body prior; rolled out it sinks into the flat
-    plane (no contact force holds it). With the wall it stays near the floor and tracks no worse."""
-    module, datamodule = build(_cfg(data_dir, "model=residual_wall"))
+def _zero_residual(module) -> None:
+    """The network's output set to -r_mean / r_std everywhere: its residual r = o r_std + r_mean is zero."""
     last = module.net.n_layers - 1
     norm = module.normaliser
     with torch.no_grad():
         getattr(module.net, f"weight{last}").zero_()
         getattr(module.net, f"bias{last}").copy_((-norm.r_mean / norm.r_std).to(torch.float32).expand(1, 1, -1))
+
+
+def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(data_dir):
+    """A residual model whose residual is zero is the rigid-body prior; rolled out it sinks into the flat
+    plane (no contact force holds it). With the wall it stays near the floor and tracks no worse."""
+    module, datamodule = build(_cfg(data_dir, "model=residual_wall"))
+    _zero_residual(module)
+    norm = module.normaliser
     walled = DynamicsModule.from_group(module, 0)
     plain = DynamicsModule.from_group(module, 0)
     plain.hparams["prior"] = {k: v for k, v in plain.hparams["prior"].items() if k != "wall_hz"}
@@ -98,6 +108,45 @@ def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(
     assert held["penetration_max_mm"] < floor_mm + 0.05
     assert not held["diverged"]
     assert held["tracking_rms_mm"] < sinking["tracking_rms_mm"] + 0.05
+
+
+def test_a_run_with_the_wall_trains_as_one_without_it(tmp_path, data_dir):
+    trained = {}
+    for model in ("residual", "residual_wall"):
+        _, objects = run(tmp_path / model, data_dir, f"model={model}", "trainer.compile=false", "seed=4")
+        trained[model] = objects["module"].state_dict()
+    assert set(trained["residual"]) == set(trained["residual_wall"])
+    for key, value in trained["residual"].items():
+        torch.testing.assert_close(trained["residual_wall"][key], value, rtol=0, atol=0, msg=key)
+
+
+def test_a_structured_models_projection_moves_along_its_priors_mass_matrix(data_dir):
+    """With a wrong prior (ε = 0.3) the correction is along M_prior⁻¹J_cᵀu (M_prior by numpy from the prior's
+    terms), not MuJoCo's recorded M⁻¹J_cᵀu, and lifts s to the projection's margin."""
+    projection = ("+model.projection.metric=mass", "+model.projection.warm_start_epochs=0")
+    module, datamodule = build(_cfg(data_dir, "model=residual", "model.prior.error=0.3", *projection))
+    _zero_residual(module)  # the prior alone: in contact it accelerates the tip into the plane
+    network = DynamicsModule.from_group(module, 0)
+    test = datamodule.parts["test"]
+    rows = np.flatnonzero(test["phi"].numpy() > 0.5)[:30]
+    raw = {k: v[rows] for k, v in physical_inputs(datamodule, part="test").items()}
+    geometry = {k: test[k][rows].double().numpy() for k in ("u", "phi", "jc", "minv_a", "jdot_qd")}
+    scene = build_scene(datamodule.envs[ENV])
+    projected = network_predictor(network, scene)(**raw, **geometry)
+    network.hparams["projection"] = None
+    free = network_predictor(network, scene)(**raw, **geometry)
+    minv, _ = rigid_body_prior(scene, error=0.3, seed=0).terms(raw["q"], raw["qd"])
+    a = np.einsum("bij,bi->bj", geometry["jc"], geometry["u"])  # J_cᵀu
+    prior_direction = np.einsum("bij,bj->bi", minv, a)
+    moved = np.flatnonzero(np.abs(projected - free).max(axis=1) > 1e-3)
+    assert len(moved) > 0
+    for b in moved:
+        step = projected[b] - free[b]
+        cosine = step @ prior_direction[b] / np.linalg.norm(step) / np.linalg.norm(prior_direction[b])
+        recorded = step @ geometry["minv_a"][b] / np.linalg.norm(step) / np.linalg.norm(geometry["minv_a"][b])
+        assert cosine > 1 - 1e-6 and recorded < 1 - 1e-3  # the recorded direction is off by ~0.2 % here
+    s = np.einsum("bi,bi->b", geometry["u"], np.einsum("bij,bj->bi", geometry["jc"], projected))
+    assert (s[moved] > 0).all()
 
 
 @pytest.mark.parametrize(
