@@ -146,12 +146,15 @@ class DynamicsModule(nn.Module):
             qdd = PhysicalDynamics(self.net, self.normaliser)(*(t.to(device) for t in (q, qd, tau, u, phi)))
         if self.projection is not None:
             qdd = self._project(qdd, u, phi, jc=jc, minv_a=minv_a, jdot_qd=jdot_qd, minv_jct=minv_jct)
-        wall_hz = (self.prior or {}).get("wall_hz")
-        if wall_hz is None:
+        if (self.prior or {}).get("wall_hz") is None:
             return qdd
+        return self._wall(qdd, qd, u, phi, jc=jc, jdot_qd=jdot_qd, minv_jct=minv_jct, tip_dist=tip_dist)
+
+    def _wall(self, qdd, qd, u, phi, *, jc, jdot_qd, minv_jct, tip_dist) -> Tensor:
+        """``qdd`` held above the floor by the model's wall (``pgnn.modules.wall``), computed in float64."""
         if jc is None or jdot_qd is None or tip_dist is None:
             raise ValueError("a model with a wall needs jc, jdot_qd and tip_dist (pgnn.modules.wall)")
-        f64 = {"device": device, "dtype": torch.float64}
+        f64 = {"device": qdd.device, "dtype": torch.float64}
         jc, u, phi, jdot_qd, tip_dist = (t.to(**f64) for t in (jc, u, phi, jdot_qd, tip_dist))
         out = wall_qdd(
             qdd.to(**f64),
@@ -163,7 +166,7 @@ class DynamicsModule(nn.Module):
             jdot_qd=jdot_qd,
             direction=mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
             floor=self.normaliser.dist_floor,
-            wall_hz=wall_hz,
+            wall_hz=self.prior["wall_hz"],
         )
         return out.to(qdd.dtype)
 
