@@ -86,7 +86,7 @@ def test_the_study_sweeps_resume_in_one_directory_per_protocol(experiment, jobs,
 
 SECOND_EDITION = {  # part -> (jobs, what it sweeps besides regime, excitation, scenario, model)
     "second_edition": (800, ("seed",)),
-    "second_edition_prior": (4800, ("model.prior.error", "seed")),
+    "second_edition_prior": (6000, ("model.prior.error", "seed")),
     "second_edition_baselines": (80, ()),
     "second_edition_data_efficiency": (640, ("data.train_trajectories", "seed")),
 }

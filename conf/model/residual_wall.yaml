@@ -10,4 +10,4 @@ defaults:
 
 name: residual_wall
 prior:
-  wall_hz: 20.0            # ω = 2π·20 rad/s: 8 ms to settle, ω·Δt = 0.13 at the 1 kHz rollout step
+  wall_hz: 7.96             # ω = 1/(0.02 s): MuJoCo's default contact time constant (solref), critically damped

@@ -50,7 +50,8 @@ class MemberEvaluation:
             floor=norm.dist_floor,
             wall_hz=wall_hz,
         )
-        return norm.normalise_y(qdd).to(pred.dtype)
+        lifted = (qdd != norm.denormalise_y(pred).double()).any(-1, keepdim=True)  # rows the wall moved
+        return torch.where(lifted, norm.normalise_y(qdd).to(pred.dtype), pred)  # the others exactly as they were
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch

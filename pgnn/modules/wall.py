@@ -14,6 +14,8 @@ back up to the floor::
     s ≥ ω² (floor − d) − 2ω v_n,   d the tip's signed distance to the plane (< floor),
                                    v_n = uᵀJ_c q̇, ω = 2π · wall_hz.
 
+``residual_wall`` takes ω = 1 / 0.02 s, the time constant of MuJoCo's default contact (``solref``), so
+below the floor the wall pushes about as MuJoCo's soft contact does (docs/models.md says why not stiffer).
 Above the floor the prediction is the model's own. On the training data the wall never acts (the
 floor is their minimum), so it changes no training step; it acts on test states deeper than any
 training one (the test metrics include it) and on the states a rollout drives there.
