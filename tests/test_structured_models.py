@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 from helpers.configs import TINY_ENV, compose_train, make_cfg
+from helpers.structured import zero_residual
 from omegaconf import OmegaConf, open_dict
 
 from pgnn import export, rollouts, training
@@ -94,19 +95,10 @@ def test_the_frictionless_contact_term_accelerates_the_tip_out_of_the_plane(data
     assert bool((s > 0).all())
 
 
-def _no_residual(module) -> None:
-    """The network's output set to -r_mean / r_std everywhere: its residual r = o r_std + r_mean is zero."""
-    last = module.net.n_layers - 1
-    norm = module.normaliser
-    with torch.no_grad():
-        getattr(module.net, f"weight{last}").zero_()
-        getattr(module.net, f"bias{last}").copy_((-norm.r_mean / norm.r_std).to(torch.float32).expand(1, 1, -1))
-
-
 @pytest.mark.parametrize("error", [0.0, 0.2])
 def test_a_residual_model_with_a_zero_residual_is_its_prior(data_dir, error):
     module, datamodule = build(_cfg(data_dir, "model=residual", f"model.prior.error={error}"))
-    _no_residual(module)
+    zero_residual(module)
     network = DynamicsModule.from_group(module, 0)
     raw = physical_inputs(datamodule, part="test")
     test = datamodule.parts["test"]

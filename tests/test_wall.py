@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 from helpers.configs import TINY_ENV, compose_train, run
+from helpers.structured import zero_residual
 
 from pgnn.errors import ConfigError
 from pgnn.modules.baselines import physical_inputs
@@ -77,20 +78,11 @@ def test_the_floor_is_the_deepest_in_contact_tip_distance_of_the_training_trajec
     assert "tip_dist" not in datamodule.parts["train"]  # where the wall never acts
 
 
-def _zero_residual(module) -> None:
-    """The network's output set to -r_mean / r_std everywhere: its residual r = o r_std + r_mean is zero."""
-    last = module.net.n_layers - 1
-    norm = module.normaliser
-    with torch.no_grad():
-        getattr(module.net, f"weight{last}").zero_()
-        getattr(module.net, f"bias{last}").copy_((-norm.r_mean / norm.r_std).to(torch.float32).expand(1, 1, -1))
-
-
 def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(data_dir):
     """A residual model whose residual is zero is the rigid-body prior; rolled out it sinks into the flat
     plane (no contact force holds it). With the wall it stays near the floor and tracks no worse."""
     module, datamodule = build(_cfg(data_dir, "model=residual_wall"))
-    _zero_residual(module)
+    zero_residual(module)
     norm = module.normaliser
     walled = DynamicsModule.from_group(module, 0)
     plain = DynamicsModule.from_group(module, 0)
@@ -125,7 +117,7 @@ def test_a_structured_models_projection_moves_along_its_priors_mass_matrix(data_
     terms), not MuJoCo's recorded M⁻¹J_cᵀu, and lifts s to the projection's margin."""
     projection = ("+model.projection.metric=mass", "+model.projection.warm_start_epochs=0")
     module, datamodule = build(_cfg(data_dir, "model=residual", "model.prior.error=0.3", *projection))
-    _zero_residual(module)  # the prior alone: in contact it accelerates the tip into the plane
+    zero_residual(module)  # the prior alone: in contact it accelerates the tip into the plane
     network = DynamicsModule.from_group(module, 0)
     test = datamodule.parts["test"]
     rows = np.flatnonzero(test["phi"].numpy() > 0.5)[:30]
