@@ -23,6 +23,7 @@ from helpers.structured import zero_residual
 from pgnn.errors import ConfigError
 from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.predictors import network_predictor
 from pgnn.modules.wall import wall_qdd
 from pgnn.sim import build_scene
@@ -157,3 +158,13 @@ def test_a_bad_wall_is_refused(override, message):
 def test_a_wall_without_a_prior_model_is_refused():
     with pytest.raises(ConfigError, match="belongs to a model on the prior"):
         check_config(compose_train(*TINY_ENV, "model=rigid_body", "+model.prior.wall_hz=20"))
+
+
+def test_a_structured_checkpoint_from_before_the_wall_loads_without_a_floor():
+    old = Normaliser(25, 7, prior=True).state_dict()
+    del old["dist_floor"]  # what a checkpoint written before the wall holds
+    norm = Normaliser(25, 7, prior=True)
+    norm.load_state_dict(old)  # strict: every other key as before
+    assert norm.dist_floor.item() == -math.inf  # no row is below it: the wall can never act
+    with pytest.raises(RuntimeError, match="r_mean"):
+        Normaliser(25, 7, prior=True).load_state_dict({k: v for k, v in old.items() if k != "r_mean"})
