@@ -43,14 +43,15 @@ class MemberEvaluation:
             return pred
         norm = self.normaliser
         rows = {key: batch[key].double().expand(self.k, *batch[key].shape) for key in WALL_INPUTS}
+        predicted = norm.denormalise_y(pred).double()
         qdd = wall_qdd(
-            norm.denormalise_y(pred).double(),
+            predicted,
             **{key: rows[key] for key in WALL_INPUTS if key != "minv_jct"},
             direction=mass_direction(rows),
             floor=norm.dist_floor,
             wall_hz=wall_hz,
         )
-        lifted = (qdd != norm.denormalise_y(pred).double()).any(-1, keepdim=True)  # rows the wall moved
+        lifted = (qdd != predicted).any(-1, keepdim=True)  # rows the wall moved
         return torch.where(lifted, norm.normalise_y(qdd).to(pred.dtype), pred)  # the others exactly as they were
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:

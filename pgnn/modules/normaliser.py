@@ -69,7 +69,7 @@ class Normaliser(nn.Module):
         u: Tensor,
         phi: Tensor,
         *,
-        tip_dist: Tensor | None = None,
+        tip_dist: Tensor,
     ) -> Normaliser:
         """Set a structured model's statistics from the training samples; returns self.
 
@@ -77,7 +77,7 @@ class Normaliser(nn.Module):
             y: (N, n) physical targets q̈. prior_qdd: (N, n) the prior's q̈. minv_jct: (N, n, 3) M_prior⁻¹J_cᵀ.
             jc: (N, 3, n) contact Jacobian. u: (N, 3) contact normal. phi: (N,) contact flag.
             tip_dist: (N,) the tip's signed distance to the plane, m; sets ``dist_floor``, their
-                minimum over the contact samples (0 without contact or without ``tip_dist``).
+                minimum over the contact samples (0 without contact).
 
         ``force_scale`` is the RMS over contact samples of the normal force that explains the normal
         tip acceleration the prior misses: ``uᵀJ_c (q̈ − q̈_prior) / (uᵀ J_c M⁻¹J_cᵀ u)``; 1 N without contact.
@@ -93,8 +93,7 @@ class Normaliser(nn.Module):
             compliance = (u * torch.matmul(jc, torch.matmul(minv_jct, u.unsqueeze(-1))).squeeze(-1)).sum(-1)
             force = missed / compliance.clamp(min=1e-12)
             self.force_scale.copy_(force.pow(2).mean().sqrt().clamp(min=1e-6))
-            if tip_dist is not None:
-                self.dist_floor.copy_(tip_dist[contact].to(torch.float64).min())
+            self.dist_floor.copy_(tip_dist[contact].to(torch.float64).min())
         return self
 
     def structure_stats(self) -> dict[str, Tensor] | None:
@@ -107,7 +106,6 @@ class Normaliser(nn.Module):
             "r_mean": self.r_mean,
             "r_std": self.r_std,
             "force_scale": self.force_scale,
-            "dist_floor": self.dist_floor,
         }
 
     def normalise_x(self, x: Tensor) -> Tensor:
