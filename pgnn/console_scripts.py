@@ -1,4 +1,4 @@
-"""The Hydra apps' console scripts, ``pgnn-train`` and ``pgnn-generate`` (``[project.scripts]`` in pyproject.toml).
+"""The Hydra apps' console scripts, ``pgnn-train``, ``pgnn-generate`` and ``pgnn-sensitivity`` (pyproject.toml).
 
 Each runs its module exactly as ``python -m pgnn.train`` does: as ``__main__``, with the module's
 ``__spec__``. That is what makes Hydra find the configs: for the task function of a ``__main__``
@@ -16,7 +16,7 @@ import importlib.util
 import pathlib
 import sys
 
-# <checkout>/conf: what config_path="../conf" names from pgnn/train.py and pgnn/generate.py
+# <checkout>/conf: what config_path="../conf" names from pgnn/train.py, generate.py and sensitivity.py
 CONF = pathlib.Path(__file__).resolve().parent.parent / "conf"
 
 
@@ -48,3 +48,8 @@ def train() -> None:
 def generate() -> None:
     """``pgnn-generate``: ``python -m pgnn.generate``."""
     run_as_main("pgnn.generate")
+
+
+def sensitivity() -> None:
+    """``pgnn-sensitivity``: ``python -m pgnn.sensitivity``."""
+    run_as_main("pgnn.sensitivity")

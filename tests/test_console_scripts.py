@@ -30,6 +30,7 @@ BIN = pathlib.Path(sys.executable).parent  # the environment's scripts directory
 ARGPARSE = {"pgnn-report": pgnn.report, "pgnn-rollouts": pgnn.rollouts, "pgnn-export": pgnn.export}
 ARGPARSE["pgnn-bench"] = pgnn.bench
 HYDRA = {"pgnn-train": pgnn.console_scripts.train, "pgnn-generate": pgnn.console_scripts.generate}
+HYDRA["pgnn-sensitivity"] = pgnn.console_scripts.sensitivity
 
 
 def options(group: str) -> set[str]:
@@ -202,7 +203,11 @@ def test_without_the_checkouts_configs_the_hydra_scripts_say_how_to_install(tmp_
     """A wheel (``pip install .`` without ``-e``) holds pgnn/ but not the checkout's conf/: one line, exit 2."""
     missing = tmp_path / "conf"
     monkeypatch.setattr(pgnn.console_scripts, "CONF", missing)
-    for name, module in (("pgnn-train", "pgnn.train"), ("pgnn-generate", "pgnn.generate")):
+    for name, module in (
+        ("pgnn-train", "pgnn.train"),
+        ("pgnn-generate", "pgnn.generate"),
+        ("pgnn-sensitivity", "pgnn.sensitivity"),
+    ):
         monkeypatch.setattr(sys, "argv", [str(script(name))])
         with pytest.raises(SystemExit) as exit_info:
             entry_point(name)()

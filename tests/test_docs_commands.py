@@ -29,7 +29,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
 DOC_FILES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-HYDRA_APPS = {"pgnn.train": "train", "pgnn.generate": "generate"}
+HYDRA_APPS = {"pgnn.train": "train", "pgnn.generate": "generate", "pgnn.sensitivity": "sensitivity"}
 ARGPARSE_COMMANDS = ("pgnn.report", "pgnn.rollouts", "pgnn.export", "pgnn.bench")
 # What a reader types for each placeholder. Hydra needs a real value; argparse positionals are not run.
 PLACEHOLDERS = {

@@ -16,7 +16,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 MAX_FILE_LINES = 400
 MAX_FUNCTION_LINES = 60
 
-CLIS = {"pgnn.train", "pgnn.generate", "pgnn.report", "pgnn.rollouts", "pgnn.export", "pgnn.bench"}
+CLIS = {"pgnn.train", "pgnn.generate", "pgnn.report", "pgnn.rollouts", "pgnn.sensitivity", "pgnn.export", "pgnn.bench"}
 LEVELS = {  # room -> level; a module may import its own level or lower
     "cli": 5,
     "hydra_plugins": 5,
