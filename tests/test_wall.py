@@ -103,14 +103,16 @@ def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(
     assert held["tracking_rms_mm"] < sinking["tracking_rms_mm"] + 0.05
 
 
-def test_a_run_with_the_wall_trains_as_one_without_it(tmp_path, data_dir):
+@pytest.mark.parametrize("structure", ["residual", "contact_force"])
+def test_a_run_with_the_wall_trains_as_one_without_it(tmp_path, data_dir, structure):
     trained = {}
-    for model in ("residual", "residual_wall"):
+    for model in (structure, f"{structure}_wall"):
         _, objects = run(tmp_path / model, data_dir, f"model={model}", "trainer.compile=false", "seed=4")
+        assert objects["module"].hparams["prior"].get("wall_hz") == (7.96 if model.endswith("_wall") else None)
         trained[model] = objects["module"].state_dict()
-    assert set(trained["residual"]) == set(trained["residual_wall"])
-    for key, value in trained["residual"].items():
-        torch.testing.assert_close(trained["residual_wall"][key], value, rtol=0, atol=0, msg=key)
+    assert set(trained[structure]) == set(trained[f"{structure}_wall"])
+    for key, value in trained[structure].items():
+        torch.testing.assert_close(trained[f"{structure}_wall"][key], value, rtol=0, atol=0, msg=key)
 
 
 def test_a_structured_models_projection_moves_along_its_priors_mass_matrix(data_dir):
