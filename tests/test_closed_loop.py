@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 import pytest
 from helpers.configs import compose_generate
+from helpers.worlds import simulated
 
 from pgnn.errors import ConfigError
 from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles
@@ -35,13 +36,7 @@ def world():
     env = compose_generate(
         "env=flat_vertical", "regime=fast", f"env.n_trajectories={N_TRAJ}", "env.sim.settle_s=0.5"
     ).env
-    scene = build_scene(env)
-    circles = sample_circles(env.circle, plane=scene.plane, n_trajectories=N_TRAJ, seed=int(env.seed))
-    recorded = []
-    for circle in circles:
-        q_way, q_start = plan_joint_path(scene, circle, env)
-        recorded.append(rollout(scene, circle, env, q_waypoints=q_way, q_start=q_start)[0])
-    arrays = {k: np.concatenate([r[k] for r in recorded]) for k in recorded[0]}
+    scene, circles, recorded, arrays = simulated(env, N_TRAJ)
     return env, scene, circles, recorded, arrays
 
 

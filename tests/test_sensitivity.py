@@ -19,11 +19,12 @@ import pytest
 from helpers.configs import TINY_ENV, compose_generate
 from helpers.paths import CONF, REPO
 from helpers.processes import HANG_GUARD_S
+from helpers.worlds import simulated
 from hydra import compose, initialize_config_dir
 
 from pgnn import sensitivity as cli
 from pgnn.errors import ConfigError
-from pgnn.sim import build_scene, plan_joint_path, rollout, sample_circles
+from pgnn.sim import build_scene
 from pgnn.sim.harness import mujoco_qacc
 from pgnn.sim.sensitivity import Perturbation, perturbations, perturbed_physics, perturbed_predictor, sensitivity
 
@@ -37,13 +38,7 @@ def world():
         "env=flat_horizontal", "regime=friction", f"env.n_trajectories={N_TRAJ}", "env.period_s=1",
         "env.sim.settle_s=0.5",
     ).env  # fmt: skip
-    scene = build_scene(env)
-    circles = sample_circles(env.circle, plane=scene.plane, n_trajectories=N_TRAJ, seed=int(env.seed))
-    recorded = []
-    for circle in circles:
-        q_way, q_start = plan_joint_path(scene, circle, env)
-        recorded.append(rollout(scene, circle, env, q_waypoints=q_way, q_start=q_start)[0])
-    arrays = {k: np.concatenate([r[k] for r in recorded]) for k in recorded[0]}
+    scene, _, _, arrays = simulated(env, N_TRAJ)
     return env, scene, arrays
 
 
