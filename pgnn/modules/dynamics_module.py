@@ -18,7 +18,6 @@ from pgnn.errors import CheckpointError
 from pgnn.modules import losses
 from pgnn.modules.checkpoint import read_checkpoint
 from pgnn.modules.member_group import MemberGroup
-from pgnn.modules.member_step import mass_direction
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
 from pgnn.modules.structure import EXTRA_PARAMETERS, structured_qdd
@@ -164,7 +163,7 @@ class DynamicsModule(nn.Module):
             jc=jc,
             phi=phi,
             jdot_qd=jdot_qd,
-            direction=mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
+            direction=losses.mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
             floor=self.normaliser.dist_floor,
             wall_hz=self.prior["wall_hz"],
         )
@@ -181,8 +180,9 @@ class DynamicsModule(nn.Module):
             raise ValueError("a second-order projected model's predict needs jdot_qd")
         if self.projection == "euclidean":
             direction = torch.matmul(jc.transpose(-1, -2), u.unsqueeze(-1)).squeeze(-1)
-        elif self.structure is not None:  # the model's own mass matrix: its prior's (member_step.mass_direction)
-            direction = mass_direction({"minv_jct": minv_jct.to(device=device, dtype=qdd.dtype), "u": u.to(qdd.dtype)})
+        elif self.structure is not None:  # the model's own mass matrix: its prior's (losses.mass_direction)
+            prior_terms = {"minv_jct": minv_jct.to(device=device, dtype=qdd.dtype), "u": u.to(qdd.dtype)}
+            direction = losses.mass_direction(prior_terms)
         else:
             direction = minv_a
         return losses.project_onto_contact(

@@ -156,3 +156,11 @@ def project_onto_contact(
     usable = (phi > 0.5) & (gain > 0)
     step = torch.where(usable, torch.relu(margin - s) / torch.where(usable, gain, torch.ones_like(gain)), 0.0)
     return qdd + direction * step.unsqueeze(-1)
+
+
+def mass_direction(batch: dict[str, Tensor]) -> Tensor:
+    """(…, B, n) M⁻¹J_cᵀu of the model's own mass matrix: the prior's where ``batch`` has ``minv_jct``
+    (a structured model), else MuJoCo's recorded ``minv_a``."""
+    if "minv_jct" in batch:
+        return torch.matmul(batch["minv_jct"], batch["u"].unsqueeze(-1)).squeeze(-1)
+    return batch["minv_a"]

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from pgnn.modules import losses
-from pgnn.modules.member_step import mass_direction, predictions, project
+from pgnn.modules.member_step import predictions, project
 from pgnn.modules.scoring import score_test_outputs, validation_metrics
 from pgnn.modules.structure import residual_weights
 from pgnn.modules.wall import wall_qdd
@@ -47,7 +47,7 @@ class MemberEvaluation:
         qdd = wall_qdd(
             predicted,
             **{key: rows[key] for key in WALL_INPUTS if key != "minv_jct"},
-            direction=mass_direction(rows),
+            direction=losses.mass_direction(rows),
             floor=norm.dist_floor,
             wall_hz=wall_hz,
         )

@@ -132,20 +132,12 @@ def project(
     """
     qdd = pred * y_std + y_mean
     a = torch.matmul(batch["jc"].transpose(-1, -2), batch["u"].unsqueeze(-1)).squeeze(-1)  # J_cᵀu
-    direction = torch.where(members["euclidean"].view(-1, 1, 1), a, mass_direction(batch))
+    direction = torch.where(members["euclidean"].view(-1, 1, 1), a, losses.mass_direction(batch))
     jdot = torch.where(members["second_order"].view(-1, 1, 1), batch["jdot_qd"], torch.zeros_like(batch["jdot_qd"]))
     projected = losses.project_onto_contact(
         qdd=qdd, u=batch["u"], jc=batch["jc"], phi=batch["phi"], direction=direction, jdot_qd=jdot
     )
     return torch.where(members["projected"].view(-1, 1, 1), (projected - y_mean) / y_std, pred)
-
-
-def mass_direction(batch: dict[str, Tensor]) -> Tensor:
-    """(…, B, n) M⁻¹J_cᵀu of the model's own mass matrix: the prior's where ``batch`` has ``minv_jct``
-    (a structured model), else MuJoCo's recorded ``minv_a``."""
-    if "minv_jct" in batch:
-        return torch.matmul(batch["minv_jct"], batch["u"].unsqueeze(-1)).squeeze(-1)
-    return batch["minv_a"]
 
 
 def relobralo_step(terms: dict[str, Tensor], members: dict[str, Tensor]) -> None:
