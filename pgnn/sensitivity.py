@@ -61,26 +61,30 @@ def run(cfg: DictConfig) -> dict:
 
 
 def table(results: dict) -> str:
-    """A markdown table per env: each perturbation's diverged count, median tip RMS and median depth beyond MuJoCo."""
+    """A markdown table per env, a row per perturbation kind and size with its seeds pooled: trajectories
+    diverged (of all seeds' trajectories, and which), the median tip RMS and depth beyond MuJoCo over them."""
     cell = ", ".join(f"{k} {results[k]}" for k in ("regime", "excitation", "scenario"))
     lines = [f"## MuJoCo with wrong physics: {cell}", ""]
     for env, result in results["envs"].items():
-        n = len(result["trajectories"])
         lines += [
             f"### {env} (test trajectories {', '.join(str(i) for i in result['trajectories'])})",
             "",
-            "| perturbation | size | seed | diverged | diverged trajectories | median tip RMS (mm) | "
+            "| perturbation | size | seeds | diverged | diverged trajectories | median tip RMS (mm) | "
             "median depth beyond MuJoCo (mm) |",
             "|---|---|---|---|---|---|---|",
         ]
+        pooled: dict[tuple[str, float], list[dict]] = {}
         for row in result["rows"]:
-            per = row["trajectories"]
+            pooled.setdefault((row["kind"], row["size"]), []).append(row)
+        for (kind, size), rows in pooled.items():
+            per = [t for row in rows for t in row["trajectories"]]
             diverged = [t["index"] for t in per if t["diverged"]]
-            seed = row["seed"] if row["kind"] != "friction" else "–"
+            seeds = ", ".join(str(row["seed"]) for row in rows) if kind != "friction" else "–"
+            which = ", ".join(f"{i}" + (f" ×{diverged.count(i)}" if diverged.count(i) > 1 else "")
+                              for i in sorted(set(diverged)))  # fmt: skip
             lines.append(
-                f"| {row['kind']} | {row['size']:+g} | {seed} | {len(diverged)} of {n} | "
-                f"{', '.join(map(str, diverged)) or '–'} | {_median(per, 'tracking_rms_mm')} | "
-                f"{_median(per, 'depth_beyond_mujoco_mm')} |"
+                f"| {kind} | {size:+g} | {seeds} | {len(diverged)} of {len(per)} | {which or '–'} | "
+                f"{_median(per, 'tracking_rms_mm')} | {_median(per, 'depth_beyond_mujoco_mm')} |"
             )
         lines.append("")
     return "\n".join(lines)

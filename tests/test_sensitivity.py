@@ -172,7 +172,7 @@ def test_the_command_writes_its_table_and_refuses_bad_settings(tmp_path, data_di
     assert (row["kind"], row["size"]) == ("friction", 0.1) and len(row["trajectories"]) == 1
     assert row["trajectories"][0]["tracking_rms_mm"] < 1e-6  # `smooth` is frictionless (condim 1): μ is unused
     table = (out / "sensitivity.md").read_text()
-    assert "| friction | +0.1 | – |" in table and table in done.stdout
+    assert "| friction | +0.1 | – | 0 of 1 | – |" in table and table in done.stdout
     bad = subprocess.run(
         [sys.executable, "-m", "pgnn.sensitivity", *tiny, "sensitivity.inertia=[1.5]"],
         cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S,
