@@ -34,6 +34,7 @@ def evaluate_model(
     arrays: Mapping[str, np.ndarray],
     trajectories: Sequence[int],
     scene: Scene | None = None,
+    references: Sequence[ReferenceTrajectory] | None = None,
     horizons: Sequence[int] = OPEN_LOOP_HORIZONS,
     stride: int = OPEN_LOOP_STRIDE,
     threshold: float = DIVERGENCE_THRESHOLD,
@@ -46,6 +47,8 @@ def evaluate_model(
         arrays: the env's dataset arrays (``Dataset.arrays``: ``SAMPLE_FIELDS``, all trajectories).
         trajectories: indices to evaluate (e.g. ``split_trajectories(...).test``).
         scene: the compiled scene; built from ``env_cfg`` when None.
+        references: ``references_of(scene=..., env_cfg=..., arrays=..., trajectories=...)``, when the caller
+            scores several models on the same trajectories; made here when None.
         horizons, stride: open-loop settings (``open_loop_error``).
         threshold: divergence distance, m.
 
@@ -60,7 +63,8 @@ def evaluate_model(
         ConfigError: an index not in the data, or data that this env config does not reproduce.
     """
     scene = scene if scene is not None else build_scene(env_cfg)
-    references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
+    if references is None:
+        references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
     runs = closed_loop(predict=predict, scene=scene, env_cfg=env_cfg, references=references)
     errors = [
         open_loop_error(predict=predict, scene=scene, env_cfg=env_cfg, reference=ref, horizons=horizons, stride=stride)

@@ -29,14 +29,13 @@ from collections.abc import Mapping, Sequence
 import mujoco
 import numpy as np
 
-from pgnn.sim.evaluation import evaluate_model
+from pgnn.sim.evaluation import evaluate_model, references_of
 from pgnn.sim.harness import Predict, mujoco_qacc
 from pgnn.sim.prior import perturbed_model
 from pgnn.sim.scene import Scene
 
 KINDS = ("friction", "inertia", "noise")
 NOISE_STREAM = 11  # seeds the q̈ noise apart from every other stream drawn from a seed
-_SEEDED = ("inertia", "noise")  # the kinds whose perturbation depends on the seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,10 +54,6 @@ class Perturbation:
         if not (np.isfinite(size) and size >= low) or (self.kind == "inertia" and size >= 1.0):
             bound = "[-1, inf)" if self.kind == "friction" else "[0, 1)" if self.kind == "inertia" else "[0, inf)"
             raise ValueError(f"{self.kind} perturbation of size {self.size}: must be in {bound}")
-
-    @property
-    def seeded(self) -> bool:
-        return self.kind in _SEEDED
 
 
 def perturbations(
@@ -121,11 +116,18 @@ def sensitivity(
         ``penetration_max_mm − reference_penetration_max_mm``, None where the rollout blew up.
     """
     qdd_std = np.asarray(arrays["qdd"], dtype=np.float64).std(axis=0)
+    references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)  # once
     out = []
     for p in grid:
         predict = perturbed_predictor(scene, p, qdd_std=qdd_std)
         report = evaluate_model(
-            predict=predict, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories, scene=scene, horizons=(1,)
+            predict=predict,
+            env_cfg=env_cfg,
+            arrays=arrays,
+            trajectories=trajectories,
+            scene=scene,
+            references=references,
+            horizons=(1,),
         )
         per = [
             {
