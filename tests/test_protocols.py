@@ -40,14 +40,23 @@ def test_every_experiment_composes_with_both_protocols(experiment, protocol):
     assert cfg.protocol.name == protocol and (cfg.callbacks.early_stopping is None) == (protocol == "budget")
 
 
-def test_an_experiment_applied_last_overrides_the_protocol():
-    ConfigStore.instance().store(
+@pytest.fixture
+def probe_experiment():
+    """An experiment that overrides the protocol, in Hydra's ConfigStore for this test only: left there, it
+    would be one of the options that the completion tests (tests/test_console_scripts.py) expect from conf/."""
+    store = ConfigStore.instance()
+    store.store(
         group="experiment",
         name="_protocol_override_probe",
         package="_global_",
         node={"defaults": [{"override /protocol": "budget"}], "trainer": {"max_epochs": 7}},
     )
-    cfg = compose_train("experiment=_protocol_override_probe")
+    yield "_protocol_override_probe"
+    del store.repo["experiment"]["_protocol_override_probe.yaml"]
+
+
+def test_an_experiment_applied_last_overrides_the_protocol(probe_experiment):
+    cfg = compose_train(f"experiment={probe_experiment}")
     assert cfg.protocol.name == "budget" and cfg.callbacks.early_stopping is None and cfg.trainer.max_epochs == 7
 
 
