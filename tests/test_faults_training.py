@@ -10,11 +10,12 @@ import sys
 import time
 
 import pytest
-from helpers.configs import TINY_ENV, run
+from helpers.configs import TINY_ENV, compose_train, run
 from helpers.files import snapshot
 from helpers.paths import REPO
 from helpers.processes import HANG_GUARD_S, wait_for
 
+from pgnn.data.dataset import load_dataset
 from pgnn.errors import CheckpointError
 from pgnn.modules.dynamics_module import DynamicsModule
 
@@ -29,12 +30,8 @@ def _train_cmd(data_dir, *args: str, multirun: bool = False) -> list[str]:
 
 def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_path, data_dir):
     args = [*LONGER_ENV, "trainer.max_epochs=4", "data.steps_per_block=4", "seed=3"]
-    subprocess.run(
-        _train_cmd(data_dir, *args, "trainer.max_epochs=1", f"hydra.run.dir={tmp_path / 'warm'}"),
-        cwd=REPO,
-        check=True,
-        capture_output=True,
-    )  # generates the data outside the timed part
+    # the data, made here (in this process) before the run that is killed
+    load_dataset(compose_train(*LONGER_ENV).scenario.envs.flat_horizontal, data_dir=data_dir)
     run_dir = tmp_path / "killed"
     victim = subprocess.Popen(
         _train_cmd(data_dir, *args, f"hydra.run.dir={run_dir}"),
