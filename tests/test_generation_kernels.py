@@ -61,6 +61,36 @@ def test_controller_torque_is_the_computed_torque_law_from_the_dense_mass_matrix
     assert (clipped_states == 0) if spread < 0.1 else (clipped_states > 20)  # both branches are exercised
 
 
+def test_controller_rows_are_each_rows_law_bit_for_bit(scene):
+    """``torques_into`` (the closed loop's rows) gives every row what the law of that row alone gives."""
+    model = scene.model
+    controller = ComputedTorque(kp=KP, kd=KD, torque_limits=LIMITS)
+    rng = np.random.default_rng(3)
+    for rows in (1, 5, 2):  # a new row count after another: each has its own scratch
+        datas = [mujoco.MjData(model) for _ in range(rows)]
+        spread = np.where(np.arange(rows) % 2, 0.6, 0.02)[:, None]  # clipped and within-limits rows side by side
+        for i, data in enumerate(datas):
+            data.qpos[:] = scene.home_qpos + rng.normal(0.0, spread[i], model.nq)
+            data.qvel[:] = rng.normal(0.0, spread[i], model.nv)
+            mujoco.mj_fwdPosition(model, data)  # what the closed loop computes before the controller
+            mujoco.mj_fwdVelocity(model, data)
+        q_d = np.stack([d.qpos for d in datas]) + rng.normal(0.0, 1.0, (rows, model.nq)) * spread
+        qd_d = rng.normal(0.0, 1.0, (rows, model.nv)) * spread
+        qdd_d = rng.normal(0.0, 10.0, (rows, model.nv)) * spread
+        q, qd = np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas])
+        out = np.full((rows, model.nv), np.nan)
+        clipped = controller.torques_into(out, model, datas, q, qd, q_d, qd_d, qdd_d).any(axis=1)
+        for r, data in enumerate(datas):
+            expected, expected_clipped = _law(model, data, q_d[r], qd_d[r], qdd_d[r])
+            np.testing.assert_allclose(out[r], expected, rtol=0, atol=1e-12)
+            assert clipped[r] == expected_clipped
+            alone = np.empty(model.nv)
+            assert controller.torque_into(alone, model, data, q_d[r], qd_d[r], qdd_d[r]) == expected_clipped
+            assert alone.tobytes() == out[r].tobytes()
+        if rows > 1:
+            assert clipped.any() and not clipped.all()
+
+
 def test_controller_returns_a_new_array_at_every_call(scene):
     controller = ComputedTorque(kp=KP, kd=KD, torque_limits=LIMITS)
     data = mujoco.MjData(scene.model)

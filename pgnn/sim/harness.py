@@ -173,15 +173,15 @@ def closed_loop_rows(
         stepping = [r for r in running if k < runs.lengths[r]]
         if not stepping:
             continue
-        with huge_values_allowed():
-            for r in stepping:
-                ref = references[r]
-                runs.tau[r][k], _ = controller(model, datas[r], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])
-                stepping_rules.contact_and_mass(datas[r], features, r, mass[r])
         rows = np.array(stepping)
         states = (np.stack([runs.q[r][k] for r in stepping]), np.stack([runs.qd[r][k] for r in stepping]))
-        qdd = call(*states, np.stack([runs.tau[r][k] for r in stepping]), features, rows)
-        runs.store(k, stepping, *stepping_rules.integrate(*states, qdd, mass=mass[rows]))
+        tau = np.empty_like(states[0])
+        with huge_values_allowed():
+            controller.torques_into(tau, model, [datas[r] for r in stepping], *states, *runs.desired(k, rows))
+            for r in stepping:
+                stepping_rules.contact_and_mass(datas[r], features, r, mass[r])
+        qdd = call(*states, tau, features, rows)
+        runs.store(k, stepping, tau, *stepping_rules.integrate(*states, qdd, mass=mass[rows]))
     return runs.finished(references)
 
 
@@ -310,7 +310,7 @@ class _Stepping:
 
 
 class _Lockstep:
-    """The closed-loop runs' states, stepped together: NaN until reached, and after a blow-up."""
+    """The closed-loop runs' states, stepped together (NaN until reached, and after a blow-up), and their references."""
 
     def __init__(self, references: Sequence[ReferenceTrajectory], nv: int) -> None:
         self.lengths = np.array([ref.n_steps for ref in references])
@@ -321,15 +321,28 @@ class _Lockstep:
         for r, ref in enumerate(references):
             self.q[r][0], self.qd[r][0] = ref.q[0], ref.qd[0]
         self.blow_up: list[int | None] = [None] * len(references)
+        # the controller's references (q_d, q̇_d, q̈_d), each distinct one once (NaN past its end), and each row's
+        position: dict[int, int] = {}
+        self.reference_of = np.array([position.setdefault(id(ref), len(position)) for ref in references], dtype=int)
+        distinct = list({id(ref): ref for ref in references}.values())
+        self.reference = tuple(np.full((len(distinct), max(self.lengths, default=0), nv), np.nan) for _ in range(3))
+        for i, ref in enumerate(distinct):
+            for array, values in zip(self.reference, (ref.q_d, ref.qd_d, ref.qdd_d), strict=True):
+                array[i, : ref.n_steps] = values
 
     def running(self, k: int) -> list[int]:
         """The runs that have state ``k``."""
         return [r for r in range(len(self.lengths)) if self.blow_up[r] is None and k <= self.lengths[r]]
 
-    def store(self, k: int, stepping: list[int], q_next: np.ndarray, qd_next: np.ndarray) -> None:
-        """State k + 1 of the ``stepping`` runs; a run whose state is non-finite blew up at k."""
+    def desired(self, k: int, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(B, nv) q_d, q̇_d, q̈_d of ``rows`` at step ``k``: one gather for all rows."""
+        return tuple(array[self.reference_of[rows], k] for array in self.reference)
+
+    def store(self, k: int, stepping: list[int], tau: np.ndarray, q_next: np.ndarray, qd_next: np.ndarray) -> None:
+        """Step k's torque and state k + 1 of the ``stepping`` runs; a run whose state is non-finite blew up at k."""
         finite = np.isfinite(q_next).all(axis=1) & np.isfinite(qd_next).all(axis=1)
         for i, r in enumerate(stepping):
+            self.tau[r][k] = tau[i]
             if finite[i]:
                 self.q[r][k + 1], self.qd[r][k + 1] = q_next[i], qd_next[i]
             else:
