@@ -4,7 +4,9 @@ dither, and IK's written-out vector helpers, each against an independent computa
 The controller is checked against the law written here with MuJoCo's dense mass matrix (``mj_fullM``)
 and its bias and passive forces, at states where the torque is clipped and where it is not; the
 helpers against numpy's own ``clip``, ``cross`` and ``linalg.norm``. That the data stay byte-identical
-is guarded in tests/test_excitation.py (the arrays' digest computed in a tree before these changes).
+is guarded in tests/test_excitation.py (the arrays' digest computed in a tree before these changes);
+that a trajectory simulated in lockstep with others is bit for bit the trajectory alone, dither and
+measurement noise included, here.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 import pytest
 from helpers.configs import compose_generate
 
-from pgnn.sim import build_scene
+from pgnn.sim import SAMPLE_FIELDS, build_scene, plan_joint_path, rollout, rollouts, sample_circles
 from pgnn.sim.controller import ComputedTorque
 from pgnn.sim.excitation import apply_into
 from pgnn.sim.ik import _cross, _norm
@@ -122,3 +124,21 @@ def test_ik_cross_and_norm_are_numpys_bit_for_bit():
         assert np.array(_cross(a, b)).tobytes() == np.cross(a, b).tobytes()
         x = rng.normal(size=7) * 10.0 ** rng.integers(-8, 2)
         assert _norm(x) == float(np.linalg.norm(x))
+
+
+@pytest.mark.parametrize("regime", ["friction", "noisy"])
+def test_trajectories_simulated_in_lockstep_are_each_bit_for_bit_as_alone(regime):
+    env_cfg = compose_generate(
+        "env=flat_horizontal", "env.n_trajectories=3", "env.period_s=1", f"regime={regime}", "excitation=dither"
+    ).env
+    scene = build_scene(env_cfg)
+    circles = sample_circles(env_cfg.circle, plane=scene.plane, n_trajectories=3, seed=int(env_cfg.seed))
+    plans = [plan_joint_path(scene, circle, env_cfg) for circle in circles]
+    together = rollouts(scene, circles, env_cfg, plans=plans)
+    for circle, (q_way, q_start), (arrays, stats) in zip(circles, plans, together, strict=True):
+        alone, alone_stats = rollout(scene, circle, env_cfg, q_waypoints=q_way, q_start=q_start)
+        for key in SAMPLE_FIELDS:
+            assert arrays[key].tobytes() == alone[key].tobytes(), key
+        assert stats == alone_stats
+        assert (arrays["traj"] == circle.index).all() and stats["dither_rms"]
+    assert len({arrays["q_true"].tobytes() for arrays, _ in together}) == 3  # three different trajectories

@@ -39,7 +39,7 @@ from pgnn.sim import (
     build_scene,
     plan_joint_path,
     render_preview,
-    rollout,
+    rollouts,
     sample_circles,
     step_counts,
 )
@@ -50,6 +50,10 @@ DATA_FILE = "data.npz"
 META_FILE = "meta.json"
 SCENE_FILE = "scene.xml"
 PREVIEW_FILE = "preview.png"
+# Trajectories one process simulates in lockstep (one controller call per step for all): 12 and 30 ran a
+# trajectory-step in 24.4 and 22.0 us against 47.5 alone (docs/performance.md); more buys little and
+# coarsens the progress bar.
+LOCKSTEP_TRAJECTORIES = 10
 
 log = logging.getLogger(__name__)
 
@@ -183,13 +187,14 @@ def _plan_and_simulate(scene: Scene, env_cfg, circles: list[Circle], workers: in
     (naming its trajectory) before the long part.
     """
     progress = tqdm(total=len(circles), desc=f"generating {env_cfg.name}", unit="traj", file=sys.stderr)
+    chunks = _lockstep_chunks(len(circles), workers)
     with progress:
         if workers == 1:
             plans = [plan_joint_path(scene, c, env_cfg) for c in circles]
             results = []
-            for circle, plan in zip(circles, plans, strict=True):
-                results.append(rollout(scene, circle, env_cfg, q_waypoints=plan[0], q_start=plan[1]))
-                progress.update()
+            for chunk in chunks:
+                results += rollouts(scene, [circles[i] for i in chunk], env_cfg, plans=[plans[i] for i in chunk])
+                progress.update(len(chunk))
             return results
         container = OmegaConf.to_container(env_cfg, resolve=True)
         # spawn, not fork: the caller may already hold torch or OpenGL state that forking would copy.
@@ -204,14 +209,23 @@ def _plan_and_simulate(scene: Scene, env_cfg, circles: list[Circle], workers: in
         ):
             plans = list(pool.map(_worker_plan, circles))
             futures = {
-                pool.submit(_worker_rollout, circle, plan): i
-                for i, (circle, plan) in enumerate(zip(circles, plans, strict=True))
+                pool.submit(_worker_rollouts, [circles[i] for i in chunk], [plans[i] for i in chunk]): chunk
+                for chunk in chunks
             }
             results: list = [None] * len(circles)
             for future in as_completed(futures):
-                results[futures[future]] = future.result()
-                progress.update()
+                chunk = futures[future]
+                for i, result in zip(chunk, future.result(), strict=True):
+                    results[i] = result
+                progress.update(len(chunk))
     return results
+
+
+def _lockstep_chunks(n_circles: int, workers: int) -> list[range]:
+    """The circles' indices in the groups a process simulates in lockstep: at most ``LOCKSTEP_TRAJECTORIES``,
+    and at least two groups per worker (so the progress bar moves and the workers end close together)."""
+    size = max(1, min(LOCKSTEP_TRAJECTORIES, -(-n_circles // (2 * workers))))
+    return [range(i, min(i + size, n_circles)) for i in range(0, n_circles, size)]
 
 
 @contextlib.contextmanager
@@ -246,8 +260,8 @@ def _worker_plan(circle: Circle):
     return plan_joint_path(_WORKER["scene"], circle, _WORKER["env_cfg"])
 
 
-def _worker_rollout(circle: Circle, plan):
-    return rollout(_WORKER["scene"], circle, _WORKER["env_cfg"], q_waypoints=plan[0], q_start=plan[1])
+def _worker_rollouts(circles: list[Circle], plans: list):
+    return rollouts(_WORKER["scene"], circles, _WORKER["env_cfg"], plans=plans)
 
 
 def _metadata(env_cfg, target, circles, stats, arrays, workers, seconds, preview) -> dict:

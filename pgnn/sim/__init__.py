@@ -12,7 +12,7 @@ from pgnn.sim.observation import KINDS as OBSERVATION_KINDS
 from pgnn.sim.observation import Observation
 from pgnn.sim.preview import render_preview
 from pgnn.sim.rigid_body import rigid_body_qdd
-from pgnn.sim.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, simulation_steps, step_counts
+from pgnn.sim.rollout import SAMPLE_FIELDS, plan_joint_path, rollout, rollouts, simulation_steps, step_counts
 from pgnn.sim.scene import FRICTION_CONES, INTEGRATORS, Scene, build_scene
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "render_preview",
     "rigid_body_qdd",
     "rollout",
+    "rollouts",
     "sample_circles",
     "simulation_steps",
     "step_counts",

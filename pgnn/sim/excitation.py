@@ -111,10 +111,16 @@ class DitherAdder:
     """Adds a dither to a torque in place, clipped to the motor limits (``apply_into``): what the generation
     does at every step, and the re-simulation that checks excited data (``pgnn.sim.reference``) again."""
 
-    def __init__(self, torque_limits: np.ndarray) -> None:
+    def __init__(self, torque_limits: np.ndarray, *, rows: int | None = None) -> None:
         self.lower, self.upper = -torque_limits, np.array(torque_limits, dtype=float)
-        self.scratch = (np.empty(len(torque_limits)), np.empty(len(torque_limits), dtype=bool))
+        shape = (len(torque_limits),) if rows is None else (rows, len(torque_limits))
+        self.scratch = (np.empty(shape), np.empty(shape, dtype=bool))
 
     def add(self, tau: np.ndarray, dither: np.ndarray) -> bool:
         """``tau`` (nv,) becomes clip(tau + dither) (``dither`` (nv,) N m); whether it clipped."""
         return apply_into(tau, dither, self.lower, self.upper, self.scratch)
+
+    def add_rows(self, tau: np.ndarray, dither: np.ndarray) -> np.ndarray:
+        """``add`` of R torques at once (``rows=R``; (R, nv) each), every row as alone; (R,) whether each clipped."""
+        apply_into(tau, dither, self.lower, self.upper, self.scratch)
+        return self.scratch[1].any(axis=1)

@@ -1,4 +1,5 @@
-"""Simulate one circle under computed-torque control and record the samples the models learn from.
+"""Simulate circles under computed-torque control, one alone or several in lockstep, and record the samples the
+models learn from.
 
 At every simulation step the controller computes the torque from the current state; on
 every ``timestep * record_hz``-th step the state, the applied torque, MuJoCo's
@@ -20,6 +21,8 @@ the clipping to the motor limits), and the label is MuJoCo's acceleration for it
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -187,20 +190,33 @@ def rollout(
             RMS tip tracking error (mm) in free motion and in contact, and the RMS error of
             the observed qdd against the label (0 for an exact observation).
     """
+    return rollouts(scene, [circle], env_cfg, plans=[(q_waypoints, q_start)])[0]
+
+
+def rollouts(
+    scene: Scene, circles: Sequence[Circle], env_cfg, *, plans: Sequence[tuple[np.ndarray, np.ndarray]]
+) -> list[tuple[dict[str, np.ndarray], dict[str, float]]]:
+    """``rollout`` of several circles (``plans``: their ``plan_joint_path``), simulated in lockstep: one
+    controller call per simulation step for all of them (``ComputedTorque.torques_into``), MuJoCo's
+    steps per trajectory. Each trajectory's arrays and stats are bit for bit those it has alone."""
     steps = simulation_steps(env_cfg)
     times = steps * scene.model.opt.timestep
-    reference = periodic_cubic_spline(q_waypoints, period=float(env_cfg.period_s), times=times)
-    dither = trajectory_dither(env_cfg, circle.index, timestep=scene.model.opt.timestep)
-    out, saturated, q_stream, rows = _simulate(
-        scene, env_cfg, steps, times, reference=reference, q_start=q_start, dither=dither
+    references = [periodic_cubic_spline(q_way, period=float(env_cfg.period_s), times=times) for q_way, _ in plans]
+    dithers = [trajectory_dither(env_cfg, c.index, timestep=scene.model.opt.timestep) for c in circles]
+    outs, saturated, q_stream, rows = _simulate(
+        scene, env_cfg, steps, times, references=references, q_starts=[q for _, q in plans], dithers=dithers
     )
-    out["traj"][:] = circle.index
-    out["tip_dist"][:] = scene.plane.signed_distance(out["tip_pos"])
-    _observe(scene, env_cfg, circle, out, q_stream=q_stream, rows=rows)
-    stats = _stats(scene, out, saturated, reference[0][rows])
-    if dither is not None:  # N m per joint, at the recorded samples (the target level is over the whole stream)
-        stats["dither_rms"] = np.sqrt(np.mean(dither[rows] ** 2, axis=0)).round(6).tolist()
-    return out, stats
+    results = []
+    for r, circle in enumerate(circles):
+        out = outs[r]
+        out["traj"][:] = circle.index
+        out["tip_dist"][:] = scene.plane.signed_distance(out["tip_pos"])
+        _observe(scene, env_cfg, circle, out, q_stream=q_stream[r], rows=rows)
+        stats = _stats(scene, out, saturated[r], references[r][0][rows])
+        if dithers[r] is not None:  # N m per joint, at the recorded samples (the target level is over the whole stream)
+            stats["dither_rms"] = np.sqrt(np.mean(dithers[r][rows] ** 2, axis=0)).round(6).tolist()
+        results.append((out, stats))
+    return results
 
 
 _NOISE_STREAM = 1  # seeds a trajectory's measurement noise apart from its circle (both derive from env.seed)
@@ -212,59 +228,81 @@ def _simulate(
     steps: np.ndarray,
     times: np.ndarray,
     *,
-    reference: tuple,
-    q_start: np.ndarray,
-    dither: np.ndarray | None = None,
+    references: Sequence[tuple],
+    q_starts: Sequence[np.ndarray],
+    dithers: Sequence[np.ndarray | None],
 ):
-    """Step MuJoCo under the controller along ``reference`` (q, qd, qdd at ``steps``), recording the circle's samples.
+    """Step MuJoCo under the controller along each reference (q, qd, qdd at ``steps``), all trajectories in
+    lockstep, recording the circles' samples.
 
-    ``dither`` (one row per step, N m), if given, is added to the controller's torque and the sum
-    clipped to the motor limits (``pgnn.sim.excitation.apply_into``); None leaves the torque untouched.
+    ``dithers`` (one row per step, N m; None for all without excitation) are added to the controller's
+    torques and the sums clipped to the motor limits (``pgnn.sim.excitation.DitherAdder``).
 
     Returns:
-        The samples (``SAMPLE_FIELDS``; the measured fields and ``traj``, ``tip_dist`` not yet
-        filled), whether each sample's torque was clipped, q at every step, and the step index of
-        each sample.
+        Per trajectory, the samples (``SAMPLE_FIELDS``; the measured fields and ``traj``, ``tip_dist`` not
+        yet filled); (R, samples) whether each sample's torque was clipped; (R, steps, nq) q at every step;
+        and the step index of each sample.
     """
     model = scene.model
     substeps, n_samples = step_counts(env_cfg.sim, float(env_cfg.period_s))
     tolerance = float(env_cfg.phi.tolerance)
-    q_ref, qd_ref, qdd_ref = reference
     controller = ComputedTorque.from_config(env_cfg.controller, torque_limits=scene.torque_limits)
     rows, sample_of_step = _sample_schedule(steps, substeps, n_samples)
-    data = mujoco.MjData(model)
-    data.qpos[:] = q_start
-    data.qvel[:] = qd_ref[0]
-    out = {
-        k: np.zeros((n_samples, *shape), dtype=np.int64 if k == "traj" else float) for k, shape in SAMPLE_FIELDS.items()
-    }
-    saturated = np.zeros(n_samples, dtype=bool)
-    q_stream = np.empty((len(steps), model.nq))
+    desired = [np.stack([ref[i] for ref in references], axis=1) for i in range(3)]  # (steps, R, nv): a step's rows
+    dither = None if dithers[0] is None else np.stack(dithers, axis=1)  # an env's trajectories all have one or none
+    datas = _start(model, q_starts, [ref[1][0] for ref in references])
+    n = len(datas)
+    out = [
+        {
+            k: np.zeros((n_samples, *shape), dtype=np.int64 if k == "traj" else float)
+            for k, shape in SAMPLE_FIELDS.items()
+        }
+        for _ in datas
+    ]
+    saturated = np.zeros((n, n_samples), dtype=bool)
+    q_stream = np.empty((n, len(steps), model.nq))
     scratch = ContactScratch(model)
-    # views into data's own buffers (bound once: an attribute of MjData builds a new view at every access)
-    qpos, qvel, qacc, ctrl = data.qpos, data.qvel, data.qacc, data.ctrl
-    tau = np.empty(model.nv)
-    dithering = DitherAdder(scene.torque_limits)
+    # views into each data's own buffers (bound once: an attribute of MjData builds a new view at every access)
+    views = [(data.qpos, data.qvel, data.qacc, data.ctrl) for data in datas]
+    qvel, tau = np.empty((n, model.nv)), np.empty((n, model.nv))
+    dithering = DitherAdder(scene.torque_limits, rows=n)
 
     for k, j in enumerate(sample_of_step.tolist()):
-        mujoco.mj_step1(model, data)
-        clipped = controller.torque_into(tau, model, data, q_ref[k], qd_ref[k], qdd_ref[k])
+        for r, data in enumerate(datas):
+            mujoco.mj_step1(model, data)
+            q_stream[r, k], qvel[r] = views[r][0], views[r][1]
+        clipped = controller.torques_into(tau, model, datas, q_stream[:, k], qvel, *(d[k] for d in desired))
+        clipped = clipped.any(axis=1)
         if dither is not None:
-            clipped_sum = dithering.add(tau, dither[k])
-            clipped = clipped or clipped_sum
-        ctrl[:] = tau
-        q_stream[k] = qpos
+            clipped |= dithering.add_rows(tau, dither[k])
+        _apply_and_step(scene, datas, views, tau, out, j, times[k], scratch, tolerance)
         if j >= 0:
-            out["q_true"][j] = qpos
-            out["qd_true"][j] = qvel
-            out["tau_true"][j] = tau
-            out["t"][j] = times[k]
-            saturated[j] = clipped
-            record_contact(scene, data, out, j, scratch, tolerance)
-        mujoco.mj_step2(model, data)
-        if j >= 0:
-            out["qdd_true"][j] = qacc  # forward dynamics at the recorded (q, qd, tau)
+            saturated[:, j] = clipped
     return out, saturated, q_stream, rows
+
+
+def _apply_and_step(scene: Scene, datas, views, tau: np.ndarray, out: list, j: int, t: float, scratch, tolerance):
+    """Each trajectory's torque ``tau[r]`` applied, its sample ``j`` recorded (none where ``j < 0``), and
+    ``mj_step2``, which leaves the label: the forward dynamics at the recorded (q, qd, tau)."""
+    for r, data in enumerate(datas):
+        qpos, qvel, qacc, ctrl = views[r]
+        ctrl[:] = tau[r]
+        if j >= 0:
+            record = out[r]
+            record["q_true"][j], record["qd_true"][j], record["tau_true"][j] = qpos, qvel, tau[r]
+            record["t"][j] = t
+            record_contact(scene, data, record, j, scratch, tolerance)
+        mujoco.mj_step2(scene.model, data)
+        if j >= 0:
+            record["qdd_true"][j] = qacc
+
+
+def _start(model: mujoco.MjModel, q_starts: Sequence[np.ndarray], qd_starts: Sequence[np.ndarray]) -> list:
+    """One MjData per trajectory at its start state."""
+    datas = [mujoco.MjData(model) for _ in q_starts]
+    for data, q, qd in zip(datas, q_starts, qd_starts, strict=True):
+        data.qpos[:], data.qvel[:] = q, qd
+    return datas
 
 
 def _sample_schedule(steps: np.ndarray, substeps: int, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
