@@ -36,6 +36,8 @@ from pgnn.sim import Scene
 from pgnn.sim.harness import Predict
 from pgnn.sim.lockstep import RowsPredict
 
+_LAYOUTS_KEPT = 64  # member patterns a stack remembers (a rollout has a few: rows stop rarely)
+
 
 class _Stack:
     """Networks of one architecture, precision and projection: weights and normalisers stacked (K, ...)."""
@@ -49,24 +51,37 @@ class _Stack:
         self.projection = networks[0].projection
         self.second_order = bool(networks[0].hparams.get("second_order", False))
         self.k = len(networks)
+        self._layouts: dict[bytes, tuple[np.ndarray, int]] = {}
 
     @torch.no_grad()
     def __call__(self, member: np.ndarray, q, qd, tau, u, phi, *, jc, minv_a, jdot_qd) -> np.ndarray:
         """q̈ (B, 7) of rows whose member is ``member`` (B,), physical units in and out (float64 numpy)."""
-        counts = np.bincount(member, minlength=self.k)
-        order = np.argsort(member, kind="stable")
-        slot = np.empty_like(member)
-        slot[order] = np.arange(len(member)) - np.repeat(np.cumsum(counts) - counts, counts)
-        x = torch.cat([_tensor(a, self.dtype) for a in (q, qd, tau, u, phi[:, None])], dim=1)
-        padded = torch.zeros(self.k, int(counts.max()), x.shape[1], dtype=self.dtype)
-        index = (torch.from_numpy(member), torch.from_numpy(slot))
-        padded[index] = x
+        place, width = self._layout(member)
+        x = np.concatenate([q, qd, tau, u, phi[:, None]], axis=1, dtype=np.float32)  # as _tensor: float32 first
+        padded = np.zeros((self.k * width, x.shape[1]), dtype=np.float32)
+        padded[place] = x
+        padded = torch.from_numpy(padded).view(self.k, width, -1).to(self.dtype)
         h = (padded - self.stats["x_mean"]) / self.stats["x_std"]  # Normaliser.normalise_x, per member
         y = row_exact_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
-        qdd = y[index]
+        qdd = y.reshape(self.k * width, -1)[torch.from_numpy(place)]
         if self.projection is not None:
             qdd = self._project(qdd, *(_tensor(a, self.dtype) for a in (u, phi, jc, minv_a, jdot_qd)))
         return qdd.double().numpy()
+
+    def _layout(self, member: np.ndarray) -> tuple[np.ndarray, int]:
+        """Each row's place in the (K, width) padded stack (member-major, rows in order) and the width: the
+        most rows any member has. Kept per ``member`` pattern, which changes only when rows stop."""
+        key = member.tobytes()
+        if key not in self._layouts:
+            counts = np.bincount(member, minlength=self.k)
+            order = np.argsort(member, kind="stable")
+            slot = np.empty_like(member)
+            slot[order] = np.arange(len(member)) - np.repeat(np.cumsum(counts) - counts, counts)
+            width = int(counts.max())
+            if len(self._layouts) >= _LAYOUTS_KEPT:
+                self._layouts.clear()
+            self._layouts[key] = (member * width + slot, width)
+        return self._layouts[key]
 
     def _project(self, qdd: Tensor, u: Tensor, phi: Tensor, jc: Tensor, minv_a: Tensor, jdot_qd: Tensor) -> Tensor:
         """``DynamicsModule.predict``'s projection of the rows' q̈."""
