@@ -3,7 +3,7 @@
 # the prediction moved (in the prior's mass-matrix metric: a force along the normal) to the nearest q̈
 # whose normal tip acceleration pulls the tip back up to that depth as a critically damped
 # spring-damper of natural frequency wall_hz would (pgnn/modules/wall.py). The wall never acts on the
-# training data, so the training is model=residual's; it acts where a rollout sinks deeper.
+# training data, so the optimiser steps are model=residual's; it acts where a rollout sinks deeper.
 defaults:
   - residual
   - _self_

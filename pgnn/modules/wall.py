@@ -17,8 +17,9 @@ back up to the floor::
 ``residual_wall`` takes ω = 1 / 0.02 s, the time constant of MuJoCo's default contact (``solref``), so
 below the floor the wall pushes about as MuJoCo's soft contact does (docs/models.md says why not stiffer).
 Above the floor the prediction is the model's own. On the training data the wall never acts (the
-floor is their minimum), so it changes no training step; it acts on test states deeper than any
-training one (the test metrics include it) and on the states a rollout drives there.
+floor is their minimum), so it changes no training step; it acts on validation and test states deeper
+than any training one (their metrics include it, so early stopping may keep another epoch than without
+the wall) and on the states a rollout drives there.
 """
 
 from __future__ import annotations
