@@ -19,6 +19,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import setup_globals
 from omegaconf import OmegaConf
 
+from hydra_plugins.pgnn_ensemble_launcher import _composing
 from hydra_plugins.pgnn_ensemble_launcher._grouping import Job, heaviest_first, make_groups
 from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE
 from hydra_plugins.pgnn_ensemble_launcher._worker import PGNN_TASK, standalone_config
@@ -236,9 +237,9 @@ def test_groups_start_heaviest_first():
     assert [g.number for g in groups] == [0, 1, 2]
 
 
-def _sweep_hydra_test_app(task_function, sweep_dir, *overrides: str) -> list:
-    """A multirun of Hydra's own test app (``hydra.test_utils``' ``compose`` config: foo, bar) with
-    ``task_function``, as Hydra's test runner starts one; its JobReturns."""
+def _sweep_hydra_test_app(task_function, sweep_dir, *overrides: str, a: str = "0,1") -> list:
+    """A multirun of Hydra's own test app (``hydra.test_utils``' ``compose`` config: foo, bar) over ``+a``
+    with ``task_function``, as Hydra's test runner starts one; its JobReturns."""
     from hydra._internal.hydra import Hydra
     from hydra.core.global_hydra import GlobalHydra
 
@@ -249,7 +250,7 @@ def _sweep_hydra_test_app(task_function, sweep_dir, *overrides: str) -> list:
         (returns,) = hydra_app.multirun(
             config_name="compose",
             task_function=task_function,
-            overrides=["+a=0,1", "hydra.job.chdir=false", f"hydra.sweep.dir={sweep_dir}", *overrides],
+            overrides=[f"+a={a}", "hydra.job.chdir=false", f"hydra.sweep.dir={sweep_dir}", *overrides],
         )
     finally:
         GlobalHydra().clear()
@@ -305,3 +306,25 @@ def test_jobs_it_cannot_stack_run_one_at_a_time_as_the_basic_launcher_runs_them(
         assert launch["groups"] == [] and launch["not_started"] == []
         assert [(j["dir"], j["status"]) for j in launch["one_at_a_time"]] == [("0", "COMPLETED"), ("1", "COMPLETED")]
         assert all(j["why"].startswith(why) for j in launch["one_at_a_time"])
+
+
+@pytest.mark.usefixtures("hydra_restore_singletons")
+def test_many_jobs_are_composed_in_several_processes_as_the_basic_launcher_composes_them(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(_composing, "JOBS_PER_COMPOSER", 4)  # 64 in a launch: a small sweep composes here
+    jobs = 2 * 4  # the fewest that two composing processes take
+    a = f"range(0,{jobs})"
+    basic = _sweep_hydra_test_app(_named_as_pgnn_train, tmp_path / "basic", "hydra/launcher=basic", a=a)
+    ensemble = _sweep_hydra_test_app(
+        _named_as_pgnn_train, tmp_path / "ensemble", "hydra/launcher=ensemble", "hydra.launcher.n_jobs=2", a=a
+    )
+    assert f"composed the {jobs} jobs in 2 local processes" in capsys.readouterr().out
+    assert [r.return_value for r in ensemble] == [r.return_value for r in basic] == [10 + i for i in range(jobs)]
+    for ours, theirs in zip(ensemble, basic, strict=True):
+        assert (ours.overrides, ours.cfg, ours.hydra_cfg.hydra.job.num) == (
+            theirs.overrides,
+            theirs.cfg,
+            theirs.hydra_cfg.hydra.job.num,
+        )
+    for job in ("0", str(jobs - 1)):
+        ours, theirs = (tmp_path / s / job / ".hydra" / "config.yaml" for s in ("ensemble", "basic"))
+        assert ours.read_text() == theirs.read_text()

@@ -5,6 +5,7 @@ as the members of one group, each group in one process; jobs it cannot stack (an
 ``hydra.job.chdir=true``, a config ``plan_job`` cannot read) run one at a time, as Hydra's basic launcher runs them.
 
 - ``ensemble_launcher``: the Launcher plugin and its config (``hydra/launcher=ensemble``).
+- ``_composing``: every job of a launch composed and planned, in several processes when there are many.
 - ``_grouping``: which jobs train together; groups ordered heaviest first.
 - ``_worker``: what one process does for a group (each job's bookkeeping as ``run_job`` does it).
 - ``_manifest``: ``<sweep dir>/ensemble_groups.json``.

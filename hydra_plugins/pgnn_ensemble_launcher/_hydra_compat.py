@@ -8,14 +8,19 @@ launcher does not stack are run by ``run_job`` itself (``run_job_here``), as ``B
 """
 
 import contextlib
+import importlib
+import io
 import os
 import pathlib
+import pickle
+import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 from hydra import version
 from hydra._internal.callbacks import Callbacks
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.singleton import Singleton
 from hydra.core.utils import (
     JobReturn,
     JobRuntime,
@@ -130,3 +135,57 @@ def job_environment(config: DictConfig) -> contextlib.AbstractContextManager:
 def job_error(ret: JobReturn) -> BaseException:
     """The exception of a FAILED ``JobReturn``, read without raising it (``return_value`` raises)."""
     return ret._return_value
+
+
+def for_another_process(*objects: Any) -> bytes:
+    """``objects`` with Hydra's singletons (the ConfigStore, JobRuntime, HydraConfig, ...), pickled for another
+    process, as Hydra's joblib launcher hands the singletons to its workers (``Singleton.get_state``), but with
+    the standard pickle:
+
+    - without the resolvers: registered resolvers are closures, which only joblib's cloudpickle sends; a
+      process sets up its own (``in_this_process``);
+    - a plugin's class by its importable name: Hydra's plugin scan runs plugin modules again outside
+      ``sys.modules``, so the classes its configs hold (a launcher's config) are not the importable ones.
+    """
+    return pickled((Singleton.get_state()["instances"], objects))
+
+
+def pickled(obj: Any) -> bytes:
+    """``pickle.dumps(obj)`` with a plugin's classes by their importable names (``for_another_process``): what a
+    process that scanned Hydra's plugins sends another (``pickle.loads`` reads it)."""
+    buffer = io.BytesIO()
+    _ByImportableName(buffer).dump(obj)
+    return buffer.getvalue()
+
+
+def in_this_process(pickled: bytes) -> tuple:
+    """The objects of ``for_another_process``, with its singletons set (``Singleton.set_state``) and Hydra's
+    resolvers set up here (``setup_globals``)."""
+    from omegaconf.basecontainer import BaseContainer
+
+    instances, objects = pickle.loads(pickled)
+    Singleton.set_state({"instances": instances, "omegaconf_resolvers": dict(BaseContainer._resolvers)})
+    setup_globals()
+    return objects
+
+
+class _ByImportableName(pickle.Pickler):
+    def reducer_override(self, obj):
+        """A class that is not the one its module's name imports (the plugin scan's copy): by its name."""
+        if isinstance(obj, type):
+            module = sys.modules.get(obj.__module__)
+            if module is None or _attribute(module, obj.__qualname__) is not obj:
+                return _importable, (obj.__module__, obj.__qualname__)
+        return NotImplemented
+
+
+def _importable(module: str, qualname: str) -> type:
+    return _attribute(importlib.import_module(module), qualname)
+
+
+def _attribute(module: Any, qualname: str) -> Any:
+    """``module.<qualname>`` for a dotted ``qualname`` (a nested class), or None."""
+    obj = module
+    for name in qualname.split("."):
+        obj = getattr(obj, name, None)
+    return obj

@@ -2,7 +2,8 @@
 
     python -m pgnn.train -m experiment=table1 hydra/launcher=ensemble [hydra.launcher.n_jobs=4]
 
-The launcher composes every job's config as Hydra's basic launcher does, asks
+The launcher composes every job's config as Hydra's basic launcher does (in several local processes when
+there are many: ``_composing``), asks
 ``pgnn.training.plan_job`` for its group key, a finished result and a config error, puts the jobs whose
 keys agree (and whose ``hydra.job.env_set`` and ``hydra.callbacks`` agree: they apply to a whole
 process) into one group of at most ``max_members`` (``_grouping``), and trains each group with
@@ -58,12 +59,12 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
-from ._grouping import Group, Job, heaviest_first, make_groups, process_wide_key, samples_per_epoch
+from ._composing import compose_all
+from ._grouping import Group, heaviest_first, make_groups, samples_per_epoch
 from ._hydra_compat import (
     compose_job,
     job_changes_dir,
     job_error,
-    job_hydra_config,
     run_job_here,
     shown,
     shown_overrides,
@@ -74,7 +75,6 @@ from ._worker import (
     PGNN_TASK,
     GroupRun,
     TaskFunctionByName,
-    job_return,
     task_function_name,
     with_outcome,
     worker_started,
@@ -171,7 +171,11 @@ class EnsembleLauncher(Launcher):
         if reason is not None:
             log.info(f"running the jobs one at a time, as Hydra's basic launcher does: {reason}")
             return [self._run_alone(initial_job_idx + i, overrides) for i, overrides in enumerate(job_overrides)]
-        jobs = [self._compose(initial_job_idx + i, overrides) for i, overrides in enumerate(job_overrides)]
+        jobs, composers = compose_all(
+            self.hydra_context, self.config, job_overrides, initial_job_idx, self._composers()
+        )
+        if composers > 1:
+            log.info(f"composed the {len(jobs)} jobs in {composers} local processes")
         returns: dict[int, JobReturn] = {}
         to_train, alone = [], []
         for job in jobs:
@@ -251,8 +255,12 @@ class EnsembleLauncher(Launcher):
             sys.exit(2)
 
     def _processes(self, groups: int) -> int:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-        return max(1, min(self.n_jobs or cores, groups))
+        return max(1, min(self.n_jobs or _cores(), groups))
+
+    def _composers(self) -> int:
+        """Local processes that may compose the jobs (``_composing``): ``n_jobs`` for the local executor, else
+        this machine's cores (submitit's ``n_jobs`` counts cluster tasks)."""
+        return (self.n_jobs or _cores()) if self.executor == "local" else _cores()
 
     def _group_run(self) -> GroupRun:
         assert self.task_function is not None
@@ -261,32 +269,6 @@ class EnsembleLauncher(Launcher):
     def _description(self) -> dict[str, Any]:
         where = self.executor if self.executor == "local" else f"submitit ({self.cluster or 'auto'})"
         return {"executor": where, "n_jobs": self.n_jobs, "max_members": self.max_members}
-
-    def _compose(self, num: int, overrides: Sequence[str]) -> Job:
-        """The job's config as BasicLauncher composes it, its output dir as run_job sets it, and its plan.
-
-        A job that changes its directory, or whose config ``plan_job`` cannot read (not a pgnn training
-        config), is not stacked: ``alone`` says why. A pgnn config error (``ConfigError``) is the job's error.
-        """
-        from pgnn.errors import ConfigError
-        from pgnn.training import plan_job
-
-        assert self.hydra_context is not None and self.config is not None
-        config = compose_job(self.hydra_context, self.config, overrides, num)
-        with job_hydra_config(config):
-            template = job_return(config)
-            if job_changes_dir(config):
-                return Job(num, config, template, None, None, None, alone="hydra.job.chdir=true")
-            try:
-                # cheap, and rejecting a bad member's config here keeps it from splitting its whole group
-                plan = plan_job(config)
-            except ConfigError as err:
-                return Job(num, config, template, None, None, err)
-            except Exception as err:  # anything it cannot read goes to the path that reads nothing
-                why = f"pgnn.training.plan_job cannot read its config ({type(err).__name__}: {err})"
-                return Job(num, config, template, None, None, None, alone=" ".join(why.split()))
-            group_key = (plan.group_key, process_wide_key(config))
-        return Job(num, config, template, group_key, plan.finished, plan.error)
 
     def _run_local(self, groups: list[Group]) -> list[list[JobReturn] | BaseException]:
         processes = self._processes(len(groups))
@@ -322,6 +304,10 @@ class EnsembleLauncher(Launcher):
             except Exception as err:  # the job itself failed (killed, timed out): its members did not finish
                 outcomes.append(err)
         return outcomes
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _result(future: Future) -> list[JobReturn] | BaseException:
