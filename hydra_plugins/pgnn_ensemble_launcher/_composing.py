@@ -87,11 +87,11 @@ def compose_all(
 _COMPOSER: dict = {}
 
 
-def _start(pickled: bytes) -> None:
+def _start(payload: bytes) -> None:
     """A composing process: Hydra's singletons as in the launcher's, the HydraContext and the launch's config."""
     import pgnn.training  # noqa: F401  (its resolver names run and sweep directories; the worker exits with the launcher)
 
-    hydra_context, config = in_this_process(pickled)
+    hydra_context, config = in_this_process(payload)
     _COMPOSER.update(hydra_context=hydra_context, config=config)
 
 
