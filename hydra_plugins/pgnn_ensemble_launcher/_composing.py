@@ -28,11 +28,11 @@ from ._hydra_compat import (
     job_hydra_config,
     pickled,
 )
-from ._worker import job_return
+from ._worker import job_return, worker_started
 
 log = logging.getLogger(__name__)
 
-# A process costs a few seconds to start (Python, Hydra, torch through pgnn.training): below this many
+# A process costs a few seconds to start (Python, Hydra, torch through pgnn's planning library): below this many
 # jobs a process, composing them here is as fast.
 JOBS_PER_COMPOSER = 64
 
@@ -88,9 +88,10 @@ _COMPOSER: dict = {}
 
 
 def _start(payload: bytes) -> None:
-    """A composing process: Hydra's singletons as in the launcher's, the HydraContext and the launch's config."""
-    import pgnn.training  # noqa: F401  (its resolver names run and sweep directories; the worker exits with the launcher)
-
+    """A composing process: it exits with the launcher (``worker_started``, as a group's process does), and has
+    Hydra's singletons as in the launcher's, the HydraContext and the launch's config. (pgnn's resolver, which
+    names run and sweep directories, is registered by ``compose_and_plan``'s import of the planning library.)"""
+    worker_started()
     hydra_context, config = in_this_process(payload)
     _COMPOSER.update(hydra_context=hydra_context, config=config)
 
