@@ -280,3 +280,21 @@ def test_and_transfer_scenario_trains_as_its_plane_and_tests_on_both(monkeypatch
     assert tested == {flat_id * 1_000_000 + t for t in own.splits["flat_horizontal"].test} | {
         incline_id * 1_000_000 + t for t in range(10)
     }
+
+
+def test_a_groups_batches_hold_each_members_own_rows_with_every_trailing_dimension():
+    n = 37
+    t = {
+        "x": torch.arange(n * 5, dtype=torch.float32).reshape(n, 5),
+        "jc": torch.arange(n * 21, dtype=torch.float32).reshape(n, 3, 7) / 7,
+        "phi": torch.arange(n, dtype=torch.float32) % 2,
+    }
+    seeds = [3, 11, 0]
+    group = list(TensorBatches(t, batch_size=8, member_seeds=seeds, epoch_fn=lambda: 2))
+    for k, seed in enumerate(seeds):
+        alone = list(TensorBatches(t, batch_size=8, member_seeds=[seed], epoch_fn=lambda: 2))
+        for b_group, b_alone in zip(group, alone, strict=True):
+            for key, value in b_group.items():
+                assert value.shape == (3, *b_alone[key].shape[1:]) and value.is_contiguous()
+                rows = (b_alone["x"][0, :, 0] / 5).long()  # x's first column names the row
+                assert torch.equal(value[k], t[key][rows]) and torch.equal(value[k], b_alone[key][0])

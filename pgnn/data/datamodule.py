@@ -109,7 +109,8 @@ class TensorBatches:
         perms = self.permutations(int(self.epoch_fn())).to(device)
         for start in range(0, self.n, self.batch_size):
             rows = perms[:, start : start + self.batch_size]  # (K, rows)
-            yield {k: v[rows] for k, v in data.items()}
+            flat = rows.reshape(-1)  # index_select copies whole rows: several times faster than v[rows] here
+            yield {k: v.index_select(0, flat).unflatten(0, rows.shape) for k, v in data.items()}
 
 
 class ContactDataModule(L.LightningDataModule):

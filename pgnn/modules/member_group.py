@@ -35,6 +35,7 @@ from pgnn.modules.lightning_compat import count_optimizer_steps, steps_left
 from pgnn.modules.member_evaluation import MemberEvaluation
 from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec
 from pgnn.modules.member_step import TERMS, MemberStep
+from pgnn.modules.minibatches import minibatches
 from pgnn.modules.networks import member_net
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.stacked import StackedMLP
@@ -281,8 +282,7 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         variants, stats = self.settings.variants, self.normaliser.structure_stats()
         collected: dict[str, list[Tensor]] = {key: [] for key in TERMS}
         sizes = []
-        for i, start in enumerate(range(0, block["x"].shape[1], self.batch_size)):
-            batch = {k: v[:, start : start + self.batch_size].contiguous() for k, v in block.items()}
+        for i, batch in enumerate(minibatches(block, self.batch_size)):
             n = batch["x"].shape[1]
             step_settings = settings if rho is None else {**settings, "rho": rho[i]}
             self._steps_done += 1
