@@ -16,6 +16,7 @@ one step, a member mixed with another by far more.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -343,3 +344,30 @@ def test_settings_the_step_does_not_implement_are_refused_before_training(tmp_pa
     with pytest.raises(ConfigError, match=named):
         run(tmp_path / "out", tmp_path / "no_data", override)
     assert not (tmp_path / "no_data").exists()
+
+
+def _subnormal_count(tensors) -> int:
+    return sum(int(((t.abs() > 0) & (t.abs() < torch.finfo(t.dtype).tiny)).sum()) for t in tensors)
+
+
+def test_subnormal_adam_moments_are_flushed_without_changing_a_parameter(monkeypatch):
+    def stepped(flush: bool) -> MemberGroup:
+        group, _ = _group(VARIANTS[:2], compile_step=False)
+        for name, _ in group.net.member_parameter_names():  # every fourth moment subnormal, as a dead unit's decay
+            for moment in (getattr(group, f"exp_avg_{name}"), getattr(group, f"exp_avg_sq_{name}")):
+                moment.view(-1)[::4] = 3e-40
+        if not flush:
+            monkeypatch.setattr("pgnn.modules.member_group.denormals_flushed", contextlib.nullcontext)
+        data = [_rows(4 * B, seed=7 + k) for k in range(2)]
+        group.on_train_epoch_start()
+        group.training_step({key: torch.stack([d[key] for d in data]) for key in data[0]}, 0)
+        return group
+
+    flushed = stepped(True)
+    kept = stepped(False)  # after: the monkeypatch lasts to the test's end
+    moments = [f"exp_avg{s}_{name}" for name, _ in kept.net.member_parameter_names() for s in ("", "_sq")]
+    assert _subnormal_count(getattr(kept, m) for m in moments) > 0  # kept: still subnormal after 4 steps
+    assert _subnormal_count(getattr(flushed, m) for m in moments) == 0
+    for name, value in kept.net.state_dict().items():
+        assert torch.equal(flushed.net.state_dict()[name], value), name
+    assert float(torch.tensor([1e-38]) / 100) > 0  # the thread's default (subnormals kept) is back

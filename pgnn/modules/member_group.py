@@ -34,7 +34,7 @@ from pgnn.modules.lambda_rules import ReLoBRaLo
 from pgnn.modules.lightning_compat import count_optimizer_steps, steps_left
 from pgnn.modules.member_evaluation import MemberEvaluation
 from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec
-from pgnn.modules.member_step import TERMS, MemberStep
+from pgnn.modules.member_step import TERMS, MemberStep, denormals_flushed
 from pgnn.modules.minibatches import minibatches
 from pgnn.modules.networks import member_net
 from pgnn.modules.normaliser import Normaliser
@@ -256,7 +256,8 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
             rho = rho.index_select(1, chosen) if rho is not None else None
         else:
             steps = self.adam_step
-        stacked, sizes = self._step_block(block, (params, exp_avgs, exp_avg_sqs, steps), settings, rho, chosen)
+        with denormals_flushed():
+            stacked, sizes = self._step_block(block, (params, exp_avgs, exp_avg_sqs, steps), settings, rho, chosen)
         if chosen is not None:
             compaction.write_back([t for ts in full for t in ts], [*params, *exp_avgs, *exp_avg_sqs, steps], chosen)
             compaction.write_back(

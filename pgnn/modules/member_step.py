@@ -16,9 +16,10 @@ or failed) is left exactly as it is: parameters, moments and step count.
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch
@@ -233,6 +234,28 @@ def describe_failure(err: BaseException) -> str:
     root = _root_cause(err)
     text = str(root).strip().splitlines()
     return f"{type(root).__name__}: {text[0] if text else ''}".strip().rstrip(":")
+
+
+@contextlib.contextmanager
+def denormals_flushed() -> Iterator[None]:
+    """Subnormal floats read and written as zero by this thread's CPU arithmetic, inside the context.
+
+    Adam's moments of a parameter whose gradient has become zero (a ReLU unit that no longer fires)
+    decay geometrically through float32's subnormal range (below 1.2e-38), where x86 arithmetic
+    takes a microcode assist for every operand: late in a group's training 2-3 % of its moments are
+    subnormal, and a 20-member step ran 6-13 % slower for it (docs/performance.md). A subnormal moment
+    moves its parameter by less than 1e-30, far below a weight's float32 rounding, so parameters and
+    metrics come out bit for bit as with subnormals kept (checked on whole groups; the moments saved
+    in a checkpoint hold zeros where they held subnormals). On exit the default, subnormals kept, is
+    restored; where the CPU cannot flush them (``torch.set_flush_denormal`` returns False) nothing changes.
+    """
+    if not torch.set_flush_denormal(True):
+        yield
+        return
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 class MemberStep:
