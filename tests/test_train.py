@@ -195,3 +195,38 @@ def test_tensorboard_hparams_hold_the_runs_settings_and_final_metrics(pgnn_run):
     assert scalars["hparams/test_mse"] == pytest.approx(results["test"]["mse"], rel=1e-6)
     assert scalars["hparams/test_nmse"] == pytest.approx(results["test"]["nmse"], rel=1e-6)
     assert scalars["hparams/best_val_mse"] == pytest.approx(results["best_val_mse"], rel=1e-6)
+
+
+def test_the_test_figure_is_matplotlibs_own_rendering_in_the_png_and_in_tensorboard(tmp_path):
+    import io
+    import types
+
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from PIL import Image
+
+    from pgnn.callbacks.figures import TestTrajectoryFigure, trajectory_figure
+
+    g = torch.Generator().manual_seed(0)
+    t = torch.arange(300) * 0.01
+    out = {"t": t, "qdd_true": torch.randn(300, 7, generator=g), "qdd_pred": torch.randn(300, 7, generator=g)}
+    out |= {"phi": (torch.sin(3 * t) > 0).float(), "traj": torch.full((300,), 2_000_041)}
+    logger = TensorBoardLogger(tmp_path / "tb", name="", version="")
+    callback = TestTrajectoryFigure(output_dirs=[tmp_path], loggers=[[logger]])
+    # what the callback reads of the trainer and the module: the epoch and the test outputs
+    callback.on_test_end(types.SimpleNamespace(current_epoch=3), types.SimpleNamespace(test_outputs=[out]))
+    logger.experiment.flush()
+    figure = trajectory_figure(
+        **{k: out[k].numpy() for k in ("t", "qdd_true", "qdd_pred", "phi")},
+        title=("test trajectory 41 (env 2), rad/s²"),
+    )
+    figure.savefig(tmp_path / "reference.png", dpi=100)  # what the callback wrote before it rendered once
+    plt.close(figure)
+    reference = np.asarray(Image.open(tmp_path / "reference.png"))
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "test_trajectory.png")), reference)
+    acc = EventAccumulator(str(next((tmp_path / "tb").glob("events.out.tfevents.*"))))
+    acc.Reload()
+    [image] = acc.Images("test/qdd")
+    assert image.step == 3 and (image.height, image.width) == reference.shape[:2]
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(image.encoded_image_string))), reference[..., :3])

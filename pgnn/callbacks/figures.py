@@ -16,7 +16,7 @@ def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarr
     import matplotlib.pyplot as plt  # imported lazily: only the test-time figure needs it
 
     n = qdd_true.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n), dpi=100, sharex=True, squeeze=False)
     contact = phi > 0.5
     edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
@@ -36,6 +36,9 @@ def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarr
 class TestTrajectoryFigure(L.Callback):
     """After testing, draws each member's first test trajectory to its TensorBoard (``test/qdd``) and a PNG.
 
+    Each figure is rendered once, and the same pixels go to both (TensorBoard's ``add_figure`` would
+    render it again: a third of a figure's time, ~0.2 s a member here).
+
     Args:
         filename: PNG written into each member's directory (None: TensorBoard only).
         output_dirs: Each member's directory.
@@ -49,6 +52,7 @@ class TestTrajectoryFigure(L.Callback):
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         import matplotlib.pyplot as plt
+        import PIL.Image  # matplotlib's own PNG writer
 
         for k, out in enumerate(getattr(pl_module, "test_outputs", [])):
             if not out:
@@ -62,9 +66,12 @@ class TestTrajectoryFigure(L.Callback):
                 phi=out["phi"].cpu().numpy()[mask],
                 title=f"test trajectory {int(traj[0]) % 1_000_000} (env {int(traj[0]) // 1_000_000}), rad/s²",
             )
-            for logger in self.loggers[k] if k < len(self.loggers) else []:
-                if hasattr(logger.experiment, "add_figure"):
-                    logger.experiment.add_figure("test/qdd", fig, global_step=trainer.current_epoch, close=False)
-            if self.filename and k < len(self.output_dirs):
-                fig.savefig(pathlib.Path(self.output_dirs[k]) / self.filename, dpi=100)
+            fig.canvas.draw()
+            rgba = np.array(fig.canvas.buffer_rgba())  # (H, W, 4) uint8: the pixels savefig would encode
             plt.close(fig)
+            for logger in self.loggers[k] if k < len(self.loggers) else []:
+                if hasattr(logger.experiment, "add_image"):
+                    image = np.ascontiguousarray(rgba[:, :, :3])
+                    logger.experiment.add_image("test/qdd", image, global_step=trainer.current_epoch, dataformats="HWC")
+            if self.filename and k < len(self.output_dirs):
+                PIL.Image.fromarray(rgba).save(pathlib.Path(self.output_dirs[k]) / self.filename)
