@@ -1,11 +1,10 @@
 """A block's minibatches: the consecutive ``batch_size`` slices a member group steps through.
 
 The data module hands a group blocks of several minibatches per member, ``(K, rows, ...)``
-(``TensorBatches``); the module takes one optimiser step per ``batch_size`` slice. Each step's
-compiled graph reads contiguous ``(K, batch_size, ...)`` tensors. Copying each slice out of the block
-cost one small copy per field per step; here each field is laid out step-major once per block
-(one copy), and each step's slice is a contiguous view of it. The values and their layout are the
-slices' own, so the steps compute what they computed before, bit for bit.
+(``TensorBatches``); the module takes one optimiser step per ``batch_size`` slice, and each step's
+compiled graph reads contiguous ``(K, batch_size, ...)`` tensors. Each field is laid out step-major
+once per block (one copy per field, not one per field and step), so each step's slice is a contiguous
+view of it: the slices' own values in their own layout.
 """
 
 from __future__ import annotations
