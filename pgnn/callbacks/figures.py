@@ -37,7 +37,7 @@ class TestTrajectoryFigure(L.Callback):
     """After testing, draws each member's first test trajectory to its TensorBoard (``test/qdd``) and a PNG.
 
     Each figure is rendered once, and the same pixels go to both (TensorBoard's ``add_figure`` would
-    render it again: a third of a figure's time, ~0.2 s a member here).
+    render it again: about a quarter of a member's figure time here, 17.5 -> 13.5 s for 20).
 
     Args:
         filename: PNG written into each member's directory (None: TensorBoard only).
