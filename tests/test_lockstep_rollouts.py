@@ -4,8 +4,8 @@ The reference is ``evaluate_run``: each run alone, its model called on its own t
 so a row given to the wrong model, reference or start point shows; the stacked networks' forward
 is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Six tiny runs of one env
 (helpers.configs.TINY_ENV, one epoch): two PGNN seeds and an FFNN (one stack of three members), a
-projected model (a stack of its own), a residual model (its rigid-body prior in the loop) and two
-baselines (rigid_body, constant).
+projected model (a stack of its own), models on the rigid-body prior (a residual and a walled residual
+at ε = 0, a stack each; a contact_force model at ε = 0.1, another) and two baselines (rigid_body, constant).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import itertools
 import json
 import pathlib
 
+import mujoco
 import numpy as np
 import pytest
 from helpers.configs import make_cfg
@@ -32,6 +33,8 @@ RUNS = {
     "ffnn": ("model=ffnn", "seed=2"),
     "projected": ("model=projected", "seed=0"),
     "residual": ("model=residual", "seed=0"),
+    "residual_wall": ("model=residual_wall", "seed=1"),
+    "contact_force": ("model=contact_force", "model.prior.error=0.1", "seed=0"),
     "rigid_body": ("model=rigid_body",),
     "constant": ("model=constant",),
 }
@@ -86,42 +89,58 @@ def test_lockstep_scores_equal_each_run_alone(both, sweep):
     assert json.loads((sweep / "pgnn0" / "rollouts.json").read_text()) == json.loads(json.dumps(together["pgnn0"]))
 
 
-def test_networks_of_one_architecture_share_a_stack(sweep):
+def _networks(sweep, *names):
     from pgnn.modules.dynamics_module import DynamicsModule
     from pgnn.run_dir import RunDir
 
-    nets = {}
-    for name in ("pgnn0", "ffnn", "projected", "residual"):
-        run = RunDir(sweep / name)
-        nets[name] = DynamicsModule.load(str(run.checkpoint_file(run.read_results())))
-    assert isinstance(nets["pgnn0"].net, MLP)
-    assert stack_key(nets["pgnn0"]) == stack_key(nets["ffnn"]) != stack_key(nets["projected"])
-    assert stack_key(nets["residual"]) is None  # its prior is MuJoCo's per state: called on its rows
+    runs = [RunDir(sweep / name) for name in names]
+    return [DynamicsModule.load(str(run.checkpoint_file(run.read_results()))) for run in runs]
+
+
+def test_networks_of_one_architecture_share_a_stack(sweep):
+    pgnn0, ffnn, projected, residual, walled, contact = _networks(
+        sweep, "pgnn0", "ffnn", "projected", "residual", "residual_wall", "contact_force"
+    )
+    assert isinstance(pgnn0.net, MLP)
+    assert stack_key(pgnn0) == stack_key(ffnn) != stack_key(projected)
+    keys = [stack_key(n) for n in (ffnn, residual, walled, contact)]
+    assert None not in keys and len(set(keys)) == 4  # a structure, its prior and its wall each set a stack apart
 
 
 def test_a_stacked_row_is_its_own_model(sweep):
     """One stacked call on rows of several members: each row as its model's ``DynamicsModule.predict``."""
-    from pgnn.modules.dynamics_module import DynamicsModule
-    from pgnn.modules.predictors import network_predictor
+    from pgnn.modules.predictors import network_predictor, tip_distances
     from pgnn.run_dir import RunDir
     from pgnn.sim import build_scene
 
-    names = ("pgnn0", "pgnn1", "ffnn")
-    nets = [
-        DynamicsModule.load(str(RunDir(sweep / n).checkpoint_file(RunDir(sweep / n).read_results()))) for n in names
-    ]
+    names = ("pgnn0", "pgnn1", "ffnn", "residual", "residual_wall", "contact_force")
+    nets = _networks(sweep, *names)
     scene = build_scene(RunDir(sweep / "pgnn0").load_config().scenario.envs.flat_horizontal)
     rng = np.random.default_rng(0)
-    b = 9
-    q, qd, tau = (rng.normal(size=(b, 7)) for _ in range(3))
-    u, phi = np.tile([0.0, 0.0, 1.0], (b, 1)), (rng.random(b) > 0.5).astype(float)
+    b = 24
+    # states about the arm's pose over the plane, two thirds of them in contact with the tip 1-20 mm into it
+    candidates = np.array([0.0, 0.3, 0.0, -2.0, 0.0, 2.3, 0.8]) + 0.3 * rng.normal(size=(4000, 7))
+    depth = tip_distances(scene, mujoco.MjData(scene.model), candidates)
+    deep, clear = np.flatnonzero((depth < -1e-3) & (depth > -2e-2)), np.flatnonzero(depth > 1e-2)
+    q = candidates[np.concatenate([deep[: 2 * b // 3], clear[: b - 2 * b // 3]])]
+    qd, tau = rng.normal(size=(b, 7)), 5.0 * rng.normal(size=(b, 7))
+    u, phi = np.tile([0.0, 0.0, 1.0], (b, 1)), (np.arange(b) < 2 * b // 3).astype(float)
     contact = {"jc": rng.normal(size=(b, 3, 7)), "minv_a": rng.normal(size=(b, 7)), "jdot_qd": rng.normal(size=(b, 3))}
-    models = np.array([2, 0, 1, 0, 2, 2, 1, 0, 0])
+    models = rng.permutation(np.arange(b) % len(nets))
     stacked = lockstep_predictor(nets, scene)(q, qd, tau, u, phi, **contact, models=models, groups=models)
     one_by_one = per_model([network_predictor(n, scene) for n in nets])(
         q, qd, tau, u, phi, **contact, models=models, groups=models
     )
-    np.testing.assert_allclose(stacked, one_by_one, rtol=1e-5, atol=1e-5 * np.abs(one_by_one).max())
+    for m, name in enumerate(names):
+        rows = models == m
+        scale = np.abs(one_by_one[rows]).max()
+        np.testing.assert_allclose(stacked[rows], one_by_one[rows], rtol=1e-5, atol=1e-5 * scale, err_msg=name)
+    # the wall acted on some of the walled model's rows: they moved far more than float32 rounding
+    unwalled = copy.deepcopy(nets[names.index("residual_wall")])
+    unwalled.hparams["prior"] = {**unwalled.prior, "wall_hz": None}
+    rows = models == names.index("residual_wall")
+    moved = np.abs(stacked[rows] - network_predictor(unwalled, scene)(q, qd, tau, u, phi, **contact)[rows])
+    assert np.count_nonzero(moved.max(axis=1) > 1e-3) > 0
 
 
 def test_a_stacked_row_does_not_depend_on_the_rows_beside_it():

@@ -21,7 +21,7 @@ from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.physical import PhysicalDynamics
 from pgnn.modules.structure import EXTRA_PARAMETERS, structured_qdd
-from pgnn.modules.wall import normal_velocity, wall_qdd
+from pgnn.modules.wall import held_above_floor
 
 
 class DynamicsModule(nn.Module):
@@ -153,21 +153,18 @@ class DynamicsModule(nn.Module):
         """``qdd`` held above the floor by the model's wall (``pgnn.modules.wall``), computed in float64."""
         if jc is None or jdot_qd is None or tip_dist is None:
             raise ValueError("a model with a wall needs jc, jdot_qd and tip_dist (pgnn.modules.wall)")
-        f64 = {"device": qdd.device, "dtype": torch.float64}
-        jc, u, phi, jdot_qd, tip_dist = (t.to(**f64) for t in (jc, u, phi, jdot_qd, tip_dist))
-        out = wall_qdd(
-            qdd.to(**f64),
-            tip_dist=tip_dist,
-            tip_vn=normal_velocity(qd.to(**f64), u=u, jc=jc),
-            u=u,
+        return held_above_floor(
+            qdd,
+            qd,
+            u,
+            phi,
             jc=jc,
-            phi=phi,
             jdot_qd=jdot_qd,
-            direction=losses.mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
+            minv_jct=minv_jct,
+            tip_dist=tip_dist,
             floor=self.normaliser.dist_floor,
             wall_hz=self.prior["wall_hz"],
         )
-        return out.to(qdd.dtype)
 
     def _project(self, qdd, u, phi, *, jc, minv_a, jdot_qd, minv_jct) -> Tensor:
         """A projected model's q̈ moved onto the constraint (``losses.project_onto_contact``)."""

@@ -1,11 +1,14 @@
 """Many trained models as one ``pgnn.sim.lockstep.RowsPredict``: networks of one architecture stacked.
 
-Plain networks (``model=ffnn``, ``pgnn``, ``projected``: an ``MLP`` behind the normaliser, projected
-or not) of equal layer widths and precision become the members of one ``StackedMLP``; a simulation
-step evaluates every row of all of them in one call (``row_exact_forward``) (each row by its own
-model's member, with its model's normaliser), then projects the projected models' rows as
-``DynamicsModule.predict`` does. Every other model (a structured one, whose rigid-body prior is
-MuJoCo work per state anyway, or a baseline) is called on its own rows, as alone.
+Networks whose network is an ``MLP`` (``model=ffnn``, ``pgnn``, ``projected``, and the structured
+models on the rigid-body prior: ``residual``, ``contact_force`` and their ``_pgnn`` and ``_wall``
+variants) of equal ``stack_key`` become the members of one ``StackedMLP``; a simulation step evaluates
+every row of all of them in one call (``row_exact_forward``) (each row by its own model's member, with
+its model's normaliser), then does what ``DynamicsModule.predict`` does after the network: a
+structured stack evaluates its prior (one ε and seed for all its members) at every row's state in
+one call and builds each row's q̈ on it (``structured_qdd``, with the member's statistics and μ), a
+projected stack projects, a stack with a wall holds each row above its member's floor. Every other
+model (a baseline, or a structured model that is also projected) is called on its own rows, as alone.
 
 A row's q̈ must not depend on which other rows share the call: otherwise a run's rollouts would
 depend on the sweep it was rolled out with (a diverging rollout amplifies any rounding difference,
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import mujoco
 import numpy as np
 import torch
 from torch import Tensor
@@ -30,42 +34,75 @@ from torch import Tensor
 from pgnn.modules import losses
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.networks import MLP
-from pgnn.modules.predictors import network_predictor
+from pgnn.modules.predictors import network_predictor, prior_inputs, tip_distances
 from pgnn.modules.stacked import StackedMLP
+from pgnn.modules.structure import EXTRA_PARAMETERS, structured_qdd
+from pgnn.modules.wall import held_above_floor
 from pgnn.sim import Scene
 from pgnn.sim.harness import Predict
 from pgnn.sim.lockstep import RowsPredict
+from pgnn.sim.prior import rigid_body_prior
 
 _LAYOUTS_KEPT = 64  # member patterns a stack remembers (a rollout has a few: rows stop rarely)
 
 
 class _Stack:
-    """Networks of one architecture, precision and projection: weights and normalisers stacked (K, ...)."""
+    """Networks of one ``stack_key``: weights and normalisers stacked (K, ...), and a structured stack's
+    prior (one for all its members: the same ε and seed), structure parameters and wall."""
 
-    def __init__(self, networks: Sequence[DynamicsModule]) -> None:
+    def __init__(self, networks: Sequence[DynamicsModule], scene: Scene) -> None:
         self.params = [p.detach() for p in StackedMLP([n.net for n in networks]).parameters()]
         norms = [n.normaliser for n in networks]
-        self.stats = {k: torch.stack([getattr(m, k) for m in norms]).unsqueeze(1) for k in ("x_mean", "x_std")}
-        self.stats |= {k: torch.stack([getattr(m, k) for m in norms]).unsqueeze(1) for k in ("y_mean", "y_std")}
+        self.stats = {k: _stacked(norms, k) for k in ("x_mean", "x_std", "y_mean", "y_std")}
         self.dtype = norms[0].x_mean.dtype
-        self.projection = networks[0].projection
-        self.second_order = bool(networks[0].hparams.get("second_order", False))
+        first = networks[0]
+        self.projection = first.projection
+        self.second_order = bool(first.hparams.get("second_order", False))
         self.k = len(networks)
         self._layouts: dict[bytes, tuple[np.ndarray, int]] = {}
+        self.structure = first.structure
+        self.wall_hz = (first.prior or {}).get("wall_hz")
+        if self.structure is not None:
+            self.scene = scene
+            self.prior = rigid_body_prior(scene, error=first.prior["error"], seed=first.prior["seed"])
+            self.stats |= {k: _stacked(norms, k) for k in ("x_varied", "r_mean", "r_std")}
+            self.stats["force_scale"] = _stacked(norms, "force_scale")[:, 0]  # (K, 1): per member, any row
+            self.floor = torch.stack([m.dist_floor for m in norms])  # (K,) float64
+            extra = EXTRA_PARAMETERS[self.structure]  # (K, 1, 1) each, as a group's
+            self.extra = [torch.stack([getattr(n, e).detach() for n in networks]) for e in extra]
+            self.kinematics = mujoco.MjData(scene.model) if self.wall_hz is not None else None
 
     @torch.no_grad()
     def __call__(self, member: np.ndarray, q, qd, tau, u, phi, *, jc, minv_a, jdot_qd) -> np.ndarray:
         """q̈ (B, 7) of rows whose member is ``member`` (B,), physical units in and out (float64 numpy)."""
         place, width = self._layout(member)
-        x = np.concatenate([q, qd, tau, u, phi[:, None]], axis=1, dtype=np.float32)  # as _tensor: float32 first
-        padded = np.zeros((self.k * width, x.shape[1]), dtype=np.float32)
-        padded[place] = x
-        padded = torch.from_numpy(padded).view(self.k, width, -1).to(self.dtype)
-        h = (padded - self.stats["x_mean"]) / self.stats["x_std"]  # Normaliser.normalise_x, per member
-        y = row_exact_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
+
+        def padded(rows: np.ndarray) -> Tensor:  # (B, ...) -> (K, width, ...) in the network's precision
+            out = np.zeros((self.k * width, *rows.shape[1:]), dtype=np.float32)
+            out[place] = rows  # as _tensor: float32 first
+            return torch.from_numpy(out).view(self.k, width, *rows.shape[1:]).to(self.dtype)
+
+        x = padded(np.concatenate([q, qd, tau, u, phi[:, None]], axis=1))
+        h = (x - self.stats["x_mean"]) / self.stats["x_std"]  # Normaliser.normalise_x, per member
+        if self.structure is None:
+            y = row_exact_forward(self.params, h) * self.stats["y_std"] + self.stats["y_mean"]  # denormalise_y
+        else:
+            h = torch.where(self.stats["x_varied"], h, torch.zeros_like(h))  # Normaliser.hold_unvaried
+            prior_qdd, minv_jct = prior_inputs(self.prior, q, qd, tau, jc)
+            batch = {"prior_qdd": padded(prior_qdd), "minv_jct": padded(minv_jct), "u": padded(u), "phi": padded(phi)}
+            y = structured_qdd(self.structure, row_exact_forward(self.params, h), self.extra, batch, self.stats)
         qdd = y.reshape(self.k * width, -1)[torch.from_numpy(place)]
         if self.projection is not None:
             qdd = self._project(qdd, *(_tensor(a, self.dtype) for a in (u, phi, jc, minv_a, jdot_qd)))
+        if self.wall_hz is not None:
+            qdd = held_above_floor(
+                qdd,
+                *(_tensor(a, self.dtype) for a in (qd, u, phi)),
+                **{k: _tensor(a, self.dtype) for k, a in (("jc", jc), ("jdot_qd", jdot_qd), ("minv_jct", minv_jct))},
+                tip_dist=torch.from_numpy(tip_distances(self.scene, self.kinematics, q)),
+                floor=self.floor[torch.from_numpy(member)],
+                wall_hz=self.wall_hz,
+            )
         return qdd.double().numpy()
 
     def _layout(self, member: np.ndarray) -> tuple[np.ndarray, int]:
@@ -117,12 +154,16 @@ def _tensor(a: np.ndarray, dtype: torch.dtype) -> Tensor:
 
 
 def stack_key(network: DynamicsModule) -> tuple | None:
-    """What networks must share to be stacked (layer shapes, precision, projection), or None: not stackable."""
-    if network.structure is not None or not isinstance(network.net, MLP):
+    """What networks must share to be stacked, or None: not stackable (a network that is not an ``MLP``,
+    or a structured one that is also projected). Layer shapes, precision, projection; a structured
+    model's structure and prior (ε, seed, wall), whose MuJoCo terms the stack evaluates once per row."""
+    if not isinstance(network.net, MLP) or (network.structure is not None and network.projection is not None):
         return None
     shapes = tuple(tuple(p.shape) for p in network.net.parameters())
     second = bool(network.hparams.get("second_order", False))
-    return shapes, network.normaliser.x_mean.dtype, network.projection, second
+    prior = network.prior or {}
+    structured = (network.structure, *(prior.get(k) for k in ("error", "seed", "wall_hz")))
+    return shapes, network.normaliser.x_mean.dtype, network.projection, second, structured
 
 
 def lockstep_predictor(models: Sequence[DynamicsModule | Predict], scene: Scene) -> RowsPredict:
@@ -136,7 +177,7 @@ def lockstep_predictor(models: Sequence[DynamicsModule | Predict], scene: Scene)
     for i, key in enumerate(keys):
         if key is not None:
             stacks.setdefault(key, []).append(i)
-    built = {key: _Stack([models[i] for i in members]) for key, members in stacks.items()}
+    built = {key: _Stack([models[i] for i in members], scene) for key, members in stacks.items()}
     member_of = np.full(len(models), -1)
     for members in stacks.values():
         member_of[members] = np.arange(len(members))
@@ -167,3 +208,8 @@ def lockstep_predictor(models: Sequence[DynamicsModule | Predict], scene: Scene)
 
 def _at(arrays: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
     return {k: v[rows] for k, v in arrays.items()}
+
+
+def _stacked(normalisers, name: str) -> Tensor:
+    """(K, 1, ...) the normalisers' buffer ``name``, one per member."""
+    return torch.stack([getattr(m, name) for m in normalisers]).unsqueeze(1)

@@ -16,7 +16,7 @@ from pgnn.modules.baselines import baseline_predictor
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.sim import Scene
 from pgnn.sim.harness import Predict
-from pgnn.sim.prior import rigid_body_prior
+from pgnn.sim.prior import RigidBodyPrior, rigid_body_prior
 
 
 def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
@@ -50,12 +50,20 @@ def network_predictor(network: DynamicsModule, scene: Scene) -> Predict:
         if walled:
             contact["tip_dist"] = torch.from_numpy(tip_distances(scene, kinematics, q))
         if prior is not None:
-            minv, h = prior.terms(q, qd)
-            prior_qdd = np.einsum("bij,bj->bi", minv, tau + h)
-            contact.update(prior_qdd=_tensor(prior_qdd), minv_jct=_tensor(np.matmul(minv, np.swapaxes(jc, 1, 2))))
+            prior_qdd, minv_jct = prior_inputs(prior, q, qd, tau, jc)
+            contact.update(prior_qdd=_tensor(prior_qdd), minv_jct=_tensor(minv_jct))
         return network.predict(*inputs, **contact).double().numpy()
 
     return predict
+
+
+def prior_inputs(
+    prior: RigidBodyPrior, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, jc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """What a structured model reads of its prior at (B, nv) states and torques: (B, nv) q̈_prior =
+    M⁻¹(τ + h) and (B, nv, 3) M⁻¹J_cᵀ of the (B, 3, nv) contact Jacobians, float64 (NaN rows where not finite)."""
+    minv, h = prior.terms(q, qd)
+    return np.einsum("bij,bj->bi", minv, tau + h), np.matmul(minv, np.swapaxes(jc, 1, 2))
 
 
 def tip_distances(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> np.ndarray:

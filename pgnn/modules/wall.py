@@ -72,3 +72,38 @@ def wall_qdd(
 def normal_velocity(qd: Tensor, *, u: Tensor, jc: Tensor) -> Tensor:
     """(B,) ``uᵀJ_c q̇`` in m/s of (B, n) joint velocities (0 on free rows, where u and J_c are 0)."""
     return (u * torch.matmul(jc, qd.unsqueeze(-1)).squeeze(-1)).sum(-1)
+
+
+def held_above_floor(
+    qdd: Tensor,
+    qd: Tensor,
+    u: Tensor,
+    phi: Tensor,
+    *,
+    jc: Tensor,
+    jdot_qd: Tensor,
+    minv_jct: Tensor,
+    tip_dist: Tensor,
+    floor: Tensor,
+    wall_hz: float,
+) -> Tensor:
+    """A trained model's prediction ``qdd`` (B, n) held by its wall, in physical units: ``wall_qdd`` computed
+    in float64 (its direction the prior's M⁻¹J_cᵀu, ``minv_jct`` (B, n, 3)), returned in ``qdd``'s precision.
+
+    ``floor``: () the model's ``Normaliser.dist_floor``, or (B,) one per row (models stacked for rollouts).
+    """
+    f64 = {"device": qdd.device, "dtype": torch.float64}
+    jc, u, phi, jdot_qd, tip_dist, qd = (t.to(**f64) for t in (jc, u, phi, jdot_qd, tip_dist, qd))
+    out = wall_qdd(
+        qdd.to(**f64),
+        tip_dist=tip_dist,
+        tip_vn=normal_velocity(qd, u=u, jc=jc),
+        u=u,
+        jc=jc,
+        phi=phi,
+        jdot_qd=jdot_qd,
+        direction=losses.mass_direction({"minv_jct": minv_jct.to(**f64), "u": u}),
+        floor=floor.to(**f64),
+        wall_hz=wall_hz,
+    )
+    return out.to(qdd.dtype)
