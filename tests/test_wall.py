@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -24,7 +25,7 @@ from pgnn.errors import ConfigError
 from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.dynamics_module import DynamicsModule
 from pgnn.modules.normaliser import Normaliser
-from pgnn.modules.predictors import network_predictor
+from pgnn.modules.predictors import network_predictor, tip_distances
 from pgnn.modules.wall import wall_qdd
 from pgnn.sim import build_scene
 from pgnn.sim.evaluation import evaluate_model
@@ -77,6 +78,10 @@ def test_the_floor_is_the_deepest_in_contact_tip_distance_of_the_training_trajec
     test_rows = np.isin(arrays["traj"], datamodule.splits[ENV].test)
     np.testing.assert_array_equal(test["tip_dist"].numpy(), arrays["tip_dist"][test_rows])
     assert "tip_dist" not in datamodule.parts["train"]  # where the wall never acts
+    # what a rollout gives the wall at a state is what the dataset recorded there (exact observation: q = q_true)
+    scene = build_scene(datamodule.envs[ENV])
+    at_states = tip_distances(scene, mujoco.MjData(scene.model), arrays["q"][test_rows])
+    np.testing.assert_array_equal(at_states, arrays["tip_dist"][test_rows])
 
 
 def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(data_dir):

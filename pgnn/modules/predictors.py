@@ -69,12 +69,12 @@ def prior_inputs(
 def tip_distances(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> np.ndarray:
     """(B,) float64 signed distance of the cone's tip to the plane at each (B, nv) q, m (NaN where q is not
     finite), as the dataset records ``tip_dist``; ``data`` is scratch of ``scene.model``."""
-    out = np.full(len(q), np.nan)
+    tips = np.full((len(q), 3), np.nan)
     for b in np.flatnonzero(np.isfinite(q).all(axis=1)):
         data.qpos[:] = q[b]
         mujoco.mj_kinematics(scene.model, data)
-        out[b] = scene.plane.signed_distance(data.site_xpos[scene.tip_site])
-    return out
+        tips[b] = data.site_xpos[scene.tip_site]
+    return scene.plane.signed_distance(tips)  # one product for all rows, as the dataset's (pgnn.sim.rollout)
 
 
 def _tensor(a: np.ndarray) -> torch.Tensor:
