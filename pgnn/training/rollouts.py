@@ -174,9 +174,15 @@ def evaluate_runs(
         for key in keys:
             groups.setdefault(key, []).append(run)
     per_env: dict[pathlib.Path, dict] = {run.path: {} for run in runs}
+    # from here a run (its data module, about 0.2-0.5 GB a scenario) is held only by the test sets left to
+    # roll out: a sweep's data modules are not all held at once (a 2-worker rollout of the 800-run second
+    # edition, all held, filled this machine's 24 GB)
+    del runs, datamodules
     failed: dict[pathlib.Path, ConfigError] = {}
     done: set[pathlib.Path] = set()
-    for (env, _, chosen), members in groups.items():
+    while groups:
+        env, _, chosen = key = next(iter(groups))
+        members = groups.pop(key)
         started = time.perf_counter()
         try:
             parts = [members[i : i + LOCKSTEP_RUNS] for i in range(0, len(members), LOCKSTEP_RUNS)]
