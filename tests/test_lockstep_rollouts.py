@@ -2,10 +2,10 @@
 
 The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only,
 so a row given to the wrong model, reference or start point shows; the stacked networks' forward
-is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Six tiny runs of one env
+is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Ten tiny runs of one env
 (helpers.configs.TINY_ENV, one epoch): two PGNN seeds and an FFNN (one stack of three members), a
-projected model (a stack of its own), models on the rigid-body prior (a residual and a walled residual
-at ε = 0, a stack each; a contact_force model at ε = 0.1, another) and two baselines (rigid_body, constant).
+projected model (a stack of its own), models on the rigid-body prior (two residual seeds at ε = 0, one
+stack; a walled residual, another; a contact_force model at ε = 0.1, a third) and two baselines (rigid_body, constant).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ RUNS = {
     "ffnn": ("model=ffnn", "seed=2"),
     "projected": ("model=projected", "seed=0"),
     "residual": ("model=residual", "seed=0"),
+    "residual1": ("model=residual", "seed=1"),  # with residual: a structured stack of two
     "residual_wall": ("model=residual_wall", "seed=1"),
     "contact_force": ("model=contact_force", "model.prior.error=0.1", "seed=0"),
     "rigid_body": ("model=rigid_body",),

@@ -3,8 +3,8 @@
 A run's rollouts are its model in the data generation's controller on its test trajectories
 (``pgnn.sim.evaluation``), with the run's own config: the data module it was tested with (same
 datasets, same test trajectories) and its model (the checkpoint of a network; a baseline refitted
-as it was scored). ``evaluate_runs`` rolls out every run of the same test set (env config, dataset
-hash and test trajectories) together (``pgnn.sim.lockstep``, networks stacked by
+as it was scored). ``evaluate_runs`` takes the runs one data module at a time and rolls out every run
+of the same test set (env config, dataset hash and test trajectories) together (``pgnn.sim.lockstep``, networks stacked by
 ``pgnn.modules.lockstep``): one model call per simulation step for all runs × trajectories, MuJoCo
 per state as alone; the data module, scene and references are made once per test set. What it
 writes is what ``evaluate_run`` writes for each run, but for the wall time (a run's share of its
@@ -156,9 +156,28 @@ def evaluate_runs(
 ) -> Iterator[tuple[pathlib.Path, dict | ConfigError]]:
     """Roll every run out, those of one test set in lockstep; (run dir, rollouts.json content or its ConfigError).
 
-    Each run's ``rollouts.json`` is written as ``evaluate_run`` writes it; a run is yielded once every
-    one of its test envs is done, its ``wall_time_s`` its loading plus its share of each group's time.
+    The runs are taken one data module at a time (the runs of one scenario, data and prior: ``_datamodule_key``),
+    so only one is held (0.2-0.5 GB a scenario of the second edition: all of them at once filled this
+    machine's 24 GB); runs of other data modules on the same test set go in a lockstep of their own (the
+    same numbers: a row never depends on the rows beside it). Each run's ``rollouts.json`` is written as
+    ``evaluate_run`` writes it; a run is yielded once every one of its test envs is done, its ``wall_time_s``
+    its loading plus its share of each group's time.
     """
+    by_datamodule: dict[str, list[pathlib.Path]] = {}
+    for run_dir in run_dirs:
+        try:
+            key = _datamodule_key(RunDir(run_dir).load_config())
+        except ConfigError:  # reported by _load, in its turn
+            key = f"unreadable {run_dir}"
+        by_datamodule.setdefault(key, []).append(run_dir)
+    for dirs in by_datamodule.values():
+        yield from _evaluate_runs_of_one_datamodule(dirs, trajectories)
+
+
+def _evaluate_runs_of_one_datamodule(
+    run_dirs: Sequence[pathlib.Path], trajectories: int | None
+) -> Iterator[tuple[pathlib.Path, dict | ConfigError]]:
+    """``evaluate_runs`` of runs that share a data module (or fall back to their own, ``_load``)."""
     datamodules: dict[str, ContactDataModule] = {}
     runs, groups, spent = [], {}, {}
     for run_dir in run_dirs:
@@ -174,10 +193,7 @@ def evaluate_runs(
         for key in keys:
             groups.setdefault(key, []).append(run)
     per_env: dict[pathlib.Path, dict] = {run.path: {} for run in runs}
-    # from here a run (its data module, about 0.2-0.5 GB a scenario) is held only by the test sets left to
-    # roll out: a sweep's data modules are not all held at once (a 2-worker rollout of the 800-run second
-    # edition, all held, filled this machine's 24 GB)
-    del runs, datamodules
+    del runs, datamodules  # from here a run is held only by the test sets left to roll out
     failed: dict[pathlib.Path, ConfigError] = {}
     done: set[pathlib.Path] = set()
     while groups:
