@@ -4,8 +4,8 @@ A run's rollouts are its model in the data generation's controller on its test t
 (``pgnn.sim.evaluation``), with the run's own config: the data module it was tested with (same
 datasets, same test trajectories) and its model (the checkpoint of a network; a baseline refitted
 as it was scored). ``evaluate_runs`` takes the runs one data module at a time and rolls out every run
-of the same test set (env config, dataset hash and test trajectories) together (``pgnn.sim.lockstep``, networks stacked by
-``pgnn.modules.lockstep``): one model call per simulation step for all runs × trajectories, MuJoCo
+of the same test set (env config, dataset hash and test trajectories) together (``pgnn.sim.lockstep``,
+networks stacked by ``pgnn.modules.lockstep``): one model call per simulation step for all runs × trajectories, MuJoCo
 per state as alone; the data module, scene and references are made once per test set. What it
 writes is what ``evaluate_run`` writes for each run, but for the wall time (a run's share of its
 groups') and float32 rounding of stacked networks (``pgnn.modules.lockstep``).
