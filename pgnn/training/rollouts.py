@@ -193,12 +193,9 @@ def _evaluate_runs_of_one_datamodule(
         for key in keys:
             groups.setdefault(key, []).append(run)
     per_env: dict[pathlib.Path, dict] = {run.path: {} for run in runs}
-    del runs, datamodules  # from here a run is held only by the test sets left to roll out
     failed: dict[pathlib.Path, ConfigError] = {}
     done: set[pathlib.Path] = set()
-    while groups:
-        env, _, chosen = key = next(iter(groups))
-        members = groups.pop(key)
+    for (env, _, chosen), members in groups.items():
         started = time.perf_counter()
         try:
             parts = [members[i : i + LOCKSTEP_RUNS] for i in range(0, len(members), LOCKSTEP_RUNS)]
