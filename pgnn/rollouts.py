@@ -8,9 +8,9 @@ trajectories) and its model (the checkpoint of a network; a baseline refitted as
 The scores go to ``<run dir>/rollouts.json``; a run whose rollouts.json already holds the same
 checkpoint, config and settings is skipped. The runs of one test set (env, dataset and test
 trajectories) are rolled out together, in lockstep (``pgnn.training.rollouts.evaluate_runs``: one model
-call per simulation step for all of them). ``--workers N`` splits the runs into N chunks, each
-rolled out in lockstep in a spawned process of one torch thread. ``python -m pgnn.report`` shows the scores as its
-"Closed-loop rollouts" table.
+call per simulation step for all of them). ``--workers N`` rolls the runs of each data module out as
+one task in a pool of N spawned processes of one torch thread each, and reports each run when it is
+written. ``python -m pgnn.report`` shows the scores as its "Closed-loop rollouts" table.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import pathlib
+import queue
 import sys
 from collections.abc import Sequence
 
@@ -28,7 +29,7 @@ import torch
 from pgnn.errors import ConfigError
 from pgnn.reporting.collect import Run
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
-from pgnn.training.rollouts import evaluate_run, evaluate_runs, pooled_mean, settings
+from pgnn.training.rollouts import evaluate_run, evaluate_runs, pooled_mean, runs_by_datamodule, settings
 
 __all__ = ["evaluate_run", "evaluate_runs", "find_runs", "main", "pooled_mean", "settings"]
 
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="split the runs into N chunks, each rolled out in lockstep in its own process",
+        help="roll out in N processes, the runs of one data module in lockstep in one of them",
     )
     args = parser.parse_args(argv)
     try:
@@ -122,33 +123,73 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _evaluate_all(todo: list[pathlib.Path], trajectories: int | None, workers: int):
-    """(run dir, rollouts dict or the ConfigError that stopped it), in the order they finish.
+    """(run dir, rollouts dict or the ConfigError that stopped it), each as soon as it is written.
 
-    The runs are rolled out in lockstep (``evaluate_runs``); with ``workers`` > 1 they are split into
-    that many contiguous chunks, each rolled out in lockstep in its own process.
+    The runs are rolled out in lockstep (``evaluate_runs``). With ``workers`` > 1 the runs of each data
+    module are a task (``_tasks``), the pool's processes take the tasks largest first, and each run's
+    outcome comes back through a queue the moment it is written, not when its task ends.
     """
     if workers == 1 or len(todo) <= 1:
         if todo:
             _one_thread()
         yield from evaluate_runs(todo, trajectories=trajectories)
         return
-    n = min(workers, len(todo))
-    chunks = [todo[len(todo) * i // n : len(todo) * (i + 1) // n] for i in range(n)]
+    tasks = _tasks(todo, workers)
     # spawn, not fork: this process may hold torch or MuJoCo state that forking would copy
+    context = multiprocessing.get_context("spawn")
+    outcomes = context.Queue()
     with concurrent.futures.ProcessPoolExecutor(
-        max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread
+        max_workers=min(workers, len(tasks)), mp_context=context, initializer=_start_worker, initargs=(outcomes,)
     ) as pool:
-        futures = [pool.submit(_evaluate_chunk, chunk, trajectories) for chunk in chunks]
-        for future in concurrent.futures.as_completed(futures):
-            yield from future.result()
+        futures = [pool.submit(_evaluate_task, task, trajectories) for task in tasks]
+        for _ in todo:
+            yield _next_outcome(outcomes, futures)
+        for future in futures:
+            future.result()  # a task that failed after its last run
+
+
+def _tasks(todo: list[pathlib.Path], workers: int) -> list[list[pathlib.Path]]:
+    """The runs of each data module, largest first; the largest halved until there are ``workers`` tasks.
+
+    Runs of one data module share its loading and their locksteps; a split one is loaded by each half (the
+    same numbers: a row never depends on the rows beside it).
+    """
+    tasks = sorted(runs_by_datamodule(todo), key=len, reverse=True)
+    while len(tasks) < workers and len(tasks[0]) > 1:
+        largest = tasks.pop(0)
+        half = (len(largest) + 1) // 2
+        tasks = sorted([*tasks, largest[:half], largest[half:]], key=len, reverse=True)
+    return tasks
+
+
+def _next_outcome(outcomes, futures: list[concurrent.futures.Future]):
+    """The next (run dir, outcome) from the workers; a task's exception once nothing more is queued."""
+    while True:
+        try:
+            return outcomes.get(timeout=1.0)
+        except queue.Empty:
+            pass
+        for future in futures:
+            if future.done() and future.exception() is not None:
+                raise future.exception()
+
+
+_OUTCOMES = None  # a worker's end of the queue (``_start_worker``)
+
+
+def _start_worker(outcomes) -> None:
+    global _OUTCOMES
+    _OUTCOMES = outcomes
+    _one_thread()
 
 
 def _one_thread() -> None:
     torch.set_num_threads(1)  # B is at most a few thousand rows: one thread per process is fastest
 
 
-def _evaluate_chunk(chunk: list[pathlib.Path], trajectories: int | None) -> list:
-    return list(evaluate_runs(chunk, trajectories=trajectories))
+def _evaluate_task(task: list[pathlib.Path], trajectories: int | None) -> None:
+    for outcome in evaluate_runs(task, trajectories=trajectories):
+        _OUTCOMES.put(outcome)
 
 
 def _row(run_dir: pathlib.Path, results: dict, rollouts: dict | None, status: str) -> dict:

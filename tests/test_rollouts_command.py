@@ -167,6 +167,36 @@ def test_a_second_call_skips_up_to_date_runs(sweep, rolled, capsys):
     assert not run.rollouts_up_to_date({**results, "checkpoint": "other.ckpt"}, rollouts.settings(1))
 
 
+def test_worker_processes_write_what_one_process_writes(sweep, rolled, tmp_path):
+    """``--workers 2``: the runs' one data module is split between the 2 processes; every run is reported once."""
+    assert rolled.returncode == 0, rolled.stderr
+    copy_ = tmp_path / "sweep"
+    shutil.copytree(sweep, copy_, ignore=shutil.ignore_patterns("rollouts.json"))
+    done = subprocess.run(
+        [sys.executable, "-m", "pgnn.rollouts", str(copy_), "--trajectories", "1", "--workers", "2"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=HANG_GUARD_S,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[-1] == "3 runs evaluated, 0 up to date (skipped), 0 failed"
+    reported = sorted(line.split("] ", 1)[1].split(":", 1)[0] for line in lines if line.startswith("["))
+    assert [pathlib.Path(r).name for r in reported] == list(RUNS)
+    for name in RUNS:
+        alone, pooled = (json.loads((root / name / "rollouts.json").read_text()) for root in (sweep, copy_))
+        del alone["wall_time_s"], pooled["wall_time_s"]
+        assert pooled == alone, name
+
+
+def test_the_runs_of_one_data_module_are_split_only_to_give_each_worker_a_task(sweep):
+    dirs = [sweep / name for name in RUNS]  # one data module: the same scenario and data, no prior
+    sizes = {workers: [len(task) for task in rollouts._tasks(dirs, workers)] for workers in (1, 2, 3, 4)}
+    assert sizes == {1: [3], 2: [2, 1], 3: [1, 1, 1], 4: [1, 1, 1]}
+    assert [d for task in rollouts._tasks(dirs, 2) for d in task] == dirs
+
+
 def test_user_errors_exit_2_with_one_line(sweep, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()

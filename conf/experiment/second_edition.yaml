@@ -5,7 +5,7 @@
 # learned models without a prior (FFNN, PGNN with the paper's lambda = 50); the others extend it.
 # 4 regimes x 2 excitations x 5 scenarios x 2 models x 10 seeds = 800 runs.
 #   python -m pgnn.train -m experiment=second_edition hydra/launcher=ensemble                   # 800 runs
-#   python -m pgnn.train -m experiment=second_edition_prior hydra/launcher=ensemble             # 4,800 runs
+#   python -m pgnn.train -m experiment=second_edition_prior hydra/launcher=ensemble             # 6,000 runs
 #   python -m pgnn.train -m experiment=second_edition_baselines                                 # 80 runs
 #   python -m pgnn.train -m experiment=second_edition_baselines model=rigid_body model.prior.error=0,0.1,0.3  # 120
 #   python -m pgnn.train -m experiment=second_edition_data_efficiency hydra/launcher=ensemble   # 640 runs

@@ -163,15 +163,23 @@ def evaluate_runs(
     ``evaluate_run`` writes it; a run is yielded once every one of its test envs is done, its ``wall_time_s``
     its loading plus its share of each group's time.
     """
+    for dirs in runs_by_datamodule(run_dirs):
+        yield from _evaluate_runs_of_one_datamodule(dirs, trajectories)
+
+
+def runs_by_datamodule(run_dirs: Sequence[pathlib.Path]) -> list[list[pathlib.Path]]:
+    """The runs in groups that share a data module (``_datamodule_key``), groups and runs in first-seen order.
+
+    A run whose config cannot be read is a group of its own (``evaluate_runs`` reports its error in its turn).
+    """
     by_datamodule: dict[str, list[pathlib.Path]] = {}
     for run_dir in run_dirs:
         try:
             key = _datamodule_key(RunDir(run_dir).load_config())
-        except ConfigError:  # reported by _load, in its turn
+        except ConfigError:
             key = f"unreadable {run_dir}"
         by_datamodule.setdefault(key, []).append(run_dir)
-    for dirs in by_datamodule.values():
-        yield from _evaluate_runs_of_one_datamodule(dirs, trajectories)
+    return list(by_datamodule.values())
 
 
 def _evaluate_runs_of_one_datamodule(
