@@ -170,9 +170,9 @@ def test_a_stacked_row_does_not_depend_on_the_rows_beside_it():
 
 
 def test_a_test_set_rolled_out_in_parts_scores_the_same(both, sweep, monkeypatch):
-    """More runs than ``LOCKSTEP_RUNS`` go in parts (memory): each run's scores are bitwise those alone."""
+    """More rows than ``LOCKSTEP_ROWS`` go in parts (memory): each run's scores are bitwise those alone."""
     alone, _ = both
-    monkeypatch.setattr(rollouts, "LOCKSTEP_RUNS", 3)  # 7 runs: parts of 3, 3 and 1
+    monkeypatch.setattr(rollouts, "LOCKSTEP_ROWS", 7)  # 2 trajectories: parts of 3 runs, 3, 3 and 1
     parts = {d.name: r for d, r in rollouts.evaluate_runs([sweep / name for name in RUNS], trajectories=2)}
     for name in RUNS:
         assert _without_wall_time(parts[name]) == _without_wall_time(alone[name]), name

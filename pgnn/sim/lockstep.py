@@ -31,6 +31,7 @@ from pgnn.sim.harness import (
     open_loop_rows,
     open_loop_starts,
 )
+from pgnn.sim.reference import ReferenceTrajectory
 from pgnn.sim.scene import Scene, build_scene
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD
 
@@ -86,6 +87,7 @@ def evaluate_models(
     arrays: Mapping[str, np.ndarray],
     trajectories: Sequence[int],
     scene: Scene | None = None,
+    references: Sequence[ReferenceTrajectory] | None = None,
     horizons: Sequence[int] = OPEN_LOOP_HORIZONS,
     stride: int = OPEN_LOOP_STRIDE,
     threshold: float = DIVERGENCE_THRESHOLD,
@@ -96,12 +98,14 @@ def evaluate_models(
         predict: the models, row by row (``RowsPredict``; ``per_model`` of ``Predict`` s).
         n_models: how many models ``predict`` holds (indices 0 … n_models - 1).
         env_cfg, arrays, trajectories, scene, horizons, stride, threshold: as for ``evaluate_model``.
+        references: ``references_of`` those trajectories, when the caller has them (models rolled out in parts).
 
     Returns:
         One ``evaluate_model`` dict per model, in order.
     """
     scene = scene if scene is not None else build_scene(env_cfg)
-    references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
+    if references is None:
+        references = references_of(scene=scene, env_cfg=env_cfg, arrays=arrays, trajectories=trajectories)
     n_refs = len(references)
     # closed loop: row m * n_refs + r is model m on reference r; a model's rows form one group
     row_model = np.repeat(np.arange(n_models), n_refs)

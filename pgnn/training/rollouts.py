@@ -32,14 +32,17 @@ from pgnn.modules.predictors import baseline_predict
 from pgnn.results import ROLLOUTS_FORMAT_VERSION
 from pgnn.run_dir import RunDir
 from pgnn.sim import build_scene
+from pgnn.sim.evaluation import references_of
 from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE
 from pgnn.sim.lockstep import evaluate_models
 from pgnn.sim.scores import DIVERGENCE_THRESHOLD, MEAN_KEYS
 from pgnn.training.build import build_datamodule, model_prior
 
-# Runs rolled out in one lockstep at most: each holds its trajectories' states (about 2 MB a 10 s trajectory)
-# and an MjData per row; a sweep's larger test set goes in parts of this many (rows never mix: the same numbers).
-LOCKSTEP_RUNS = 64
+# Run × trajectory rows rolled out in one lockstep at most. A row of a 10 s trajectory holds about 8 MB while it runs
+# (its closed loop's states 1.9 MB, its MjData 0.75 MB, its open loop's torques and MuJoCo's q at 100 start points
+# 1.1 MB, the scores' temporaries); a test set with more rows goes in parts of whole runs (rows never mix: the
+# same numbers). 512 rows: about 4 GB a process; a part of one run is slower (fewer rows share each model call).
+LOCKSTEP_ROWS = 512
 _EVAL = {"horizons": OPEN_LOOP_HORIZONS, "stride": OPEN_LOOP_STRIDE, "threshold": DIVERGENCE_THRESHOLD}
 
 
@@ -206,8 +209,7 @@ def _evaluate_runs_of_one_datamodule(
     for (env, _, chosen), members in groups.items():
         started = time.perf_counter()
         try:
-            parts = [members[i : i + LOCKSTEP_RUNS] for i in range(0, len(members), LOCKSTEP_RUNS)]
-            reports = [report for part in parts for report in _evaluate_group(env, chosen, part)]
+            reports = _evaluate_test_set(env, chosen, members)
         except ConfigError as err:
             reports = [err] * len(members)
         share = (time.perf_counter() - started) / len(members)
@@ -230,14 +232,25 @@ def _in_order(run: _Run, per_env: dict[pathlib.Path, dict]) -> dict:
     return {env: per_env[run.path][env] for env in run.cfg.scenario.test}
 
 
-def _evaluate_group(env: str, chosen: tuple[int, ...], members: list[_Run]) -> list[dict]:
-    """``evaluate_model`` of every member's model on env's ``chosen`` test trajectories, in lockstep."""
+def _evaluate_test_set(env: str, chosen: tuple[int, ...], members: list[_Run]) -> list[dict]:
+    """``evaluate_model`` of every member's model on env's ``chosen`` test trajectories, in lockstep.
+
+    The members go in parts of at most ``LOCKSTEP_ROWS`` run × trajectory rows (at least one run a part);
+    the scene and MuJoCo's reference trajectories are made once for all parts.
+    """
     first = members[0]
     scene = build_scene(first.datamodule.envs[env])
-    models = [run.model(env) for run in members]
-    predict = lockstep_predictor(models, scene)
     inputs = _test_inputs(first, env, chosen)
-    return evaluate_models(predict=predict, n_models=len(models), **inputs, scene=scene, **_EVAL)
+    references = references_of(scene=scene, **inputs)
+    per_part = max(1, LOCKSTEP_ROWS // max(1, len(chosen)))
+    reports = []
+    for i in range(0, len(members), per_part):
+        models = [run.model(env) for run in members[i : i + per_part]]
+        predict = lockstep_predictor(models, scene)
+        reports += evaluate_models(
+            predict=predict, n_models=len(models), **inputs, scene=scene, references=references, **_EVAL
+        )
+    return reports
 
 
 def _write(run: _Run, per_env: dict, trajectories: int | None, wall_time_s: float) -> dict:
