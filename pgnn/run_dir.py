@@ -23,6 +23,7 @@ import os
 import pathlib
 import shutil
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from pgnn import results as fmt
@@ -205,11 +206,22 @@ class RunDir:
         except Exception as err:  # OmegaConf/YAML raise many types for a broken or foreign file
             raise ConfigError(f"run {self.path}: {CONFIG_FILE} cannot be read ({type(err).__name__}: {err})") from err
         if not data_dir.is_absolute():
-            hydra = self.hydra_file
-            cwd = OmegaConf.select(OmegaConf.load(hydra), "hydra.runtime.cwd") if hydra.is_file() else None
-            data_dir = pathlib.Path(cwd or os.getcwd()) / data_dir
+            data_dir = pathlib.Path(self._training_cwd() or os.getcwd()) / data_dir
         cfg.paths.data_dir = str(data_dir)
         return cfg
+
+    def _training_cwd(self) -> str | None:
+        """``hydra.runtime.cwd`` of ``.hydra/hydra.yaml``, or None without one.
+
+        A plain string: read with libyaml where PyYAML has it (a tenth of ``OmegaConf.load``'s time on this
+        large file, which ``pgnn.rollouts`` reads for every run of a sweep).
+        """
+        if not self.hydra_file.is_file():
+            return None
+        with self.hydra_file.open() as f:
+            hydra = yaml.load(f, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        runtime = ((hydra if isinstance(hydra, dict) else {}).get("hydra") or {}).get("runtime") or {}
+        return None if runtime.get("cwd") is None else str(runtime["cwd"])
 
 
 def find_run_dirs(root: pathlib.Path) -> list[RunDir]:

@@ -234,3 +234,18 @@ def test_a_baseline_predictor_predicts_what_the_baseline_was_scored_with(tmp_pat
         scale = np.abs(scored).max(axis=0)
         np.testing.assert_allclose(ours, scored, rtol=0, atol=1e-5 * scale.max(), err_msg=name)
     assert tables.ROLLOUT_HORIZONS == harness.OPEN_LOOP_HORIZONS  # the report's columns are the command's
+
+
+def test_a_relative_data_dir_is_found_from_the_directory_training_started_in(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text("paths:\n  data_dir: outputs/datasets\nseed: 3\n")
+    monkeypatch.chdir(tmp_path)
+    assert RunDir(run).load_config().paths.data_dir == str(tmp_path / "outputs" / "datasets")  # no hydra.yaml
+    (run / ".hydra" / "hydra.yaml").write_text(
+        "hydra:\n  run:\n    dir: ${now:%H}\n  runtime:\n    version: 1.3.2\n    cwd: /where/it/started\n"
+    )
+    cfg = RunDir(run).load_config()
+    assert cfg.paths.data_dir == "/where/it/started/outputs/datasets" and cfg.seed == 3
+    (run / ".hydra" / "config.yaml").write_text("paths:\n  data_dir: /absolute/datasets\n")
+    assert RunDir(run).load_config().paths.data_dir == "/absolute/datasets"
