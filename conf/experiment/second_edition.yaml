@@ -9,7 +9,7 @@
 #   python -m pgnn.train -m experiment=second_edition_baselines                                 # 80 runs
 #   python -m pgnn.train -m experiment=second_edition_baselines model=rigid_body model.prior.error=0,0.1,0.3  # 120
 #   python -m pgnn.train -m experiment=second_edition_data_efficiency hydra/launcher=ensemble   # 640 runs
-#   python -m pgnn.rollouts outputs/study/second_edition_paper --workers 2
+#   python -m pgnn.rollouts outputs/study/second_edition_paper --trajectories 6 --workers 2
 #   python -m pgnn.report outputs/study/second_edition_paper --out docs/results
 # ... regime=smooth excitation=dither scenario=flat_and_transfer   (a slice; finished runs are skipped)
 defaults:
