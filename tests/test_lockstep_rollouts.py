@@ -138,7 +138,7 @@ def test_a_stacked_row_is_its_own_model(sweep):
         np.testing.assert_allclose(stacked[rows], one_by_one[rows], rtol=1e-5, atol=1e-5 * scale, err_msg=name)
     # the wall acted on some of the walled model's rows: they moved far more than float32 rounding
     unwalled = copy.deepcopy(nets[names.index("residual_wall")])
-    unwalled.hparams["prior"] = {**unwalled.prior, "wall_hz": None}
+    unwalled.hparams["wall_hz"] = None  # its member's wall (MemberSpec.wall_hz)
     rows = models == names.index("residual_wall")
     moved = np.abs(stacked[rows] - network_predictor(unwalled, scene)(q, qd, tau, u, phi, **contact)[rows])
     assert np.count_nonzero(moved.max(axis=1) > 1e-3) > 0

@@ -18,20 +18,23 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers.configs import TINY_ENV, compose_train, run
+from helpers.configs import TINY_ENV, compose_train, make_cfg, run
 from helpers.structured import zero_residual
 
 from pgnn.errors import ConfigError
 from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.dynamics_module import DynamicsModule
+from pgnn.modules.member_group import MemberGroup
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.predictors import network_predictor, tip_distances
 from pgnn.modules.wall import wall_qdd
 from pgnn.sim import build_scene
 from pgnn.sim.evaluation import evaluate_model
 from pgnn.sim.prior import rigid_body_prior
-from pgnn.training import build
+from pgnn.training import build, train_group
+from pgnn.training.build import build_module
 from pgnn.training.checks import check_config
+from pgnn.training.identity import member_group_key
 
 ENV = "flat_horizontal"
 
@@ -92,7 +95,7 @@ def test_the_wall_stops_the_prior_sinking_into_the_plane_in_mujocos_closed_loop(
     norm = module.normaliser
     walled = DynamicsModule.from_group(module, 0)
     plain = DynamicsModule.from_group(module, 0)
-    plain.hparams["prior"] = {k: v for k, v in plain.hparams["prior"].items() if k != "wall_hz"}
+    plain.hparams["wall_hz"] = None  # its member's wall (MemberSpec.wall_hz)
     scene = build_scene(datamodule.envs[ENV])
     common = {
         "env_cfg": datamodule.envs[ENV],
@@ -113,11 +116,62 @@ def test_a_run_with_the_wall_trains_as_one_without_it(tmp_path, data_dir, struct
     trained = {}
     for model in (structure, f"{structure}_wall"):
         _, objects = run(tmp_path / model, data_dir, f"model={model}", "trainer.compile=false", "seed=4")
-        assert objects["module"].hparams["prior"].get("wall_hz") == (7.96 if model.endswith("_wall") else None)
+        assert objects["module"].member_walls() == [7.96 if model.endswith("_wall") else None]
         trained[model] = objects["module"].state_dict()
     assert set(trained[structure]) == set(trained[f"{structure}_wall"])
     for key, value in trained[structure].items():
         torch.testing.assert_close(trained[f"{structure}_wall"][key], value, rtol=0, atol=0, msg=key)
+
+
+def test_runs_with_and_without_the_wall_train_in_one_group_each_as_alone(tmp_path, data_dir):
+    """The wall is a member setting: ``residual`` and ``residual_wall`` of one seed are one group of two, train
+    to the same weights (to float32 rounding), and each member's checkpoint and test metrics are its run's alone."""
+    models = ("residual", "residual_wall")
+    cfgs = [make_cfg(tmp_path / m, data_dir, f"model={m}", "trainer.compile=false", "seed=4") for m in models]
+    assert member_group_key(cfgs[0]) == member_group_key(cfgs[1])
+    together = train_group(cfgs)
+    networks = [DynamicsModule.load(r["checkpoint"]) for r in together]
+    assert [n.prior.get("wall_hz") for n in networks] == [None, 7.96]
+    weights = [n.net.state_dict() for n in networks]
+    for key, value in weights[0].items():  # float32 rounding: two members of one step are not bitwise alike
+        torch.testing.assert_close(weights[1][key], value, rtol=1e-5, atol=1e-6, msg=key)
+    for model, res in zip(models, together, strict=True):
+        alone, _ = run(tmp_path / f"alone_{model}", data_dir, f"model={model}", "trainer.compile=false", "seed=4")
+        assert res["group"]["members"] == 2 and alone["group"]["members"] == 1
+        assert (res["epochs_run"], res["best_epoch"]) == (alone["epochs_run"], alone["best_epoch"])
+        assert res["best_val_mse"] == pytest.approx(alone["best_val_mse"], rel=1e-6)
+        assert res["test"]["mse"] == pytest.approx(alone["test"]["mse"], rel=1e-6), model
+
+
+def test_in_a_group_the_wall_lifts_its_own_members_rows_only(data_dir):
+    """Every other test row moved 5 mm into the plane: the walled member's predictions are lifted there and
+    equal its group of one bitwise; the unwalled member of the same seed (the same weights) keeps its own."""
+    cfgs = [_cfg(data_dir, f"model={m}", "seed=4") for m in ("residual", "residual_wall")]
+    _, datamodule = build(cfgs[1])
+    batch = dict(datamodule.parts["test"])
+    moved = torch.arange(len(batch["tip_dist"])) % 2 == 0
+    batch["tip_dist"] = torch.where(moved, batch["tip_dist"] - 5e-3, batch["tip_dist"])
+    pair, single = build_module(cfgs, datamodule), build_module(cfgs[1:], datamodule)
+    assert pair.member_walls() == [None, 7.96] and single.member_walls() == [7.96]
+    with torch.no_grad():
+        both, alone = pair._predict(batch, pair.projected), single._predict(batch, single.projected)
+    torch.testing.assert_close(both[1], alone[0], rtol=0, atol=0)
+    lifted = (both[1] != both[0]).any(-1)
+    above = batch["tip_dist"] >= datamodule.normaliser.dist_floor
+    assert lifted[moved].any() and not lifted[above].any()  # the wall acts below the floor only
+    assert bool((batch["phi"][lifted] > 0.5).all())  # and in contact
+    plain = build_module(cfgs[:1], datamodule)
+    with torch.no_grad():
+        torch.testing.assert_close(both[0], plain._predict(batch, plain.projected)[0], rtol=0, atol=0)
+
+
+def test_a_checkpoint_from_when_the_wall_was_the_priors_keeps_its_wall(data_dir):
+    module, _ = build(_cfg(data_dir, "model=residual_wall"))
+    hparams = dict(module.hparams)  # as pilot 4's checkpoints hold them: the wall in the prior, none a member's
+    hparams["prior"] = {**hparams["prior"], "wall_hz": 7.96}
+    hparams["members"] = [{k: v for k, v in m.items() if k != "wall_hz"} for m in hparams["members"]]
+    old = MemberGroup(**hparams)
+    assert old.member_walls() == [7.96] and DynamicsModule.from_group(old, 0).prior["wall_hz"] == 7.96
 
 
 def test_a_structured_models_projection_moves_along_its_priors_mass_matrix(data_dir):

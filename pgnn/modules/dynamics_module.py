@@ -93,8 +93,11 @@ class DynamicsModule(nn.Module):
 
     @property
     def prior(self) -> dict | None:
-        """The prior's ``{"error": ε, "seed": s}`` of a structured model (``pgnn.sim.prior``), else None."""
-        return self.hparams.get("prior")
+        """The prior's ``{"error": ε, "seed": s}`` of a structured model (``pgnn.sim.prior``), with its ``wall_hz``
+        where the model has a wall (``MemberSpec.wall_hz``; a checkpoint from before kept it in the prior); else None.
+        """
+        prior, wall_hz = self.hparams.get("prior"), self.hparams.get("wall_hz")
+        return prior if prior is None or wall_hz is None else {**prior, "wall_hz": wall_hz}
 
     @property
     def projection(self) -> str | None:

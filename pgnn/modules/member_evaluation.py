@@ -38,21 +38,34 @@ class MemberEvaluation:
             shared = {key: batch[key].expand(self.k, *batch[key].shape) for key in keys if key in batch}
             settings = {**self.member_settings(), "projected": projected}
             pred = project(pred, shared, settings, self.normaliser.y_mean, self.normaliser.y_std)
-        wall_hz = (self.hparams.get("prior") or {}).get("wall_hz")
-        if wall_hz is None:
+        return self._walled(pred, batch)
+
+    def member_walls(self) -> list[float | None]:
+        """Each member's wall frequency (``MemberSpec.wall_hz``; a checkpoint from before it: the prior's), or None."""
+        shared = (self.hparams.get("prior") or {}).get("wall_hz")
+        return [spec.wall_hz if spec.wall_hz is not None else shared for spec in self.specs]
+
+    def _walled(self, pred: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """``pred`` (K, B, n) with each walled member's rows below the floor lifted (``pgnn.modules.wall``)."""
+        walls = self.member_walls()
+        if all(wall_hz is None for wall_hz in walls):
             return pred
         norm = self.normaliser
         rows = {key: batch[key].double().expand(self.k, *batch[key].shape) for key in WALL_INPUTS}
         predicted = norm.denormalise_y(pred).double()
-        qdd = wall_qdd(
-            predicted,
-            **{key: rows[key] for key in WALL_INPUTS if key != "minv_jct"},
-            direction=losses.mass_direction(rows),
-            floor=norm.dist_floor,
-            wall_hz=wall_hz,
-        )
-        lifted = (qdd != predicted).any(-1, keepdim=True)  # rows the wall moved
-        return torch.where(lifted, norm.normalise_y(qdd).to(pred.dtype), pred)  # the others exactly as they were
+        direction = losses.mass_direction(rows)
+        for wall_hz in sorted({w for w in walls if w is not None}):
+            qdd = wall_qdd(
+                predicted,
+                **{key: rows[key] for key in WALL_INPUTS if key != "minv_jct"},
+                direction=direction,
+                floor=norm.dist_floor,
+                wall_hz=wall_hz,
+            )
+            members = torch.tensor([w == wall_hz for w in walls], device=pred.device).view(-1, 1, 1)
+            lifted = members & (qdd != predicted).any(-1, keepdim=True)  # this wall's members' rows it moved
+            pred = torch.where(lifted, norm.normalise_y(qdd).to(pred.dtype), pred)  # the others exactly as they were
+        return pred
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         pred = self._predict(batch, self.projected)  # (K, B, n), as trained this epoch

@@ -37,6 +37,9 @@ class MemberSpec:
             its parameters, as ``conf/lambda_schedule/`` without ``name``); None, or no penalty: λ = 0.
         seed: The member's seed: its network's initial weights, minibatch order and ReLoBRaLo lookback
             draws (None: initial weights from the global RNG, order and draws of seed 0).
+        wall_hz: The wall of a model on the prior (``model.prior.wall_hz``, ``pgnn.modules.wall``), or None.
+            It never acts on training rows, so members with and without it train alike; it acts on the
+            member's validation and test predictions.
     """
 
     use_penalty: bool
@@ -46,6 +49,7 @@ class MemberSpec:
     projection_warm_start: int = 0
     lambda_schedule: dict | None = None
     seed: int | None = 0
+    wall_hz: float | None = None
 
     @property
     def draw_seed(self) -> int:

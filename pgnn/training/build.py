@@ -55,14 +55,14 @@ def build_datamodule(cfg: DictConfig) -> ContactDataModule:
 
 
 def model_prior(cfg: DictConfig) -> dict | None:
-    """The model's rigid-body prior, ``{"error": ε, "seed": s}`` and ``wall_hz`` where set (``model.prior``);
-    None for a model without one."""
+    """The model's rigid-body prior, ``{"error": ε, "seed": s}`` (``model.prior``); None for a model without one.
+
+    The prior's wall (``model.prior.wall_hz``) is a member's setting (``MemberSpec.wall_hz``), not the prior's.
+    """
     prior = OmegaConf.select(cfg, "model.prior")
     if prior is None:
         return None
-    wall_hz = prior.get("wall_hz")  # only where set: the hparams of a model without a wall are as before it
-    wall = {} if wall_hz is None else {"wall_hz": float(wall_hz)}
-    return {"error": float(prior.error), "seed": int(prior.seed), **wall}
+    return {"error": float(prior.error), "seed": int(prior.seed)}
 
 
 def build(cfg: DictConfig) -> tuple[MemberGroup, ContactDataModule]:
@@ -114,6 +114,7 @@ def build_module(cfgs: list[DictConfig], datamodule: ContactDataModule) -> Membe
 
 def _member_spec(cfg: DictConfig) -> MemberSpec:
     projection = OmegaConf.select(cfg, "model.projection")
+    wall_hz = OmegaConf.select(cfg, "model.prior.wall_hz")
     return MemberSpec(
         use_penalty=bool(cfg.model.use_penalty),
         penalty=cfg.model.loss.penalty,
@@ -122,6 +123,7 @@ def _member_spec(cfg: DictConfig) -> MemberSpec:
         projection_warm_start=0 if projection is None else int(projection.warm_start_epochs),
         lambda_schedule=schedule_params(cfg) if cfg.model.use_penalty else None,
         seed=cfg.seed,
+        wall_hz=None if wall_hz is None else float(wall_hz),
     )
 
 

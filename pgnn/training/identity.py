@@ -25,6 +25,7 @@ MEMBER_SETTINGS = (
     "model.use_penalty",
     "model.loss",
     "model.projection",
+    "model.prior.wall_hz",
     "lambda_schedule",
     "lambda_imp",
 )
