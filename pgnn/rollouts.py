@@ -29,7 +29,14 @@ import torch
 from pgnn.errors import ConfigError
 from pgnn.reporting.collect import Run
 from pgnn.run_dir import CONFIG_FILE, RunDir, find_run_dirs
-from pgnn.training.rollouts import evaluate_run, evaluate_runs, pooled_mean, runs_by_datamodule, settings
+from pgnn.training.rollouts import (
+    evaluate_run,
+    evaluate_runs,
+    evaluate_runs_of_one_datamodule,
+    pooled_mean,
+    runs_by_datamodule,
+    settings,
+)
 
 __all__ = ["evaluate_run", "evaluate_runs", "find_runs", "main", "pooled_mean", "settings"]
 
@@ -188,7 +195,7 @@ def _one_thread() -> None:
 
 
 def _evaluate_task(task: list[pathlib.Path], trajectories: int | None) -> None:
-    for outcome in evaluate_runs(task, trajectories=trajectories):
+    for outcome in evaluate_runs_of_one_datamodule(task, trajectories):  # a task is one data module's (``_tasks``)
         _OUTCOMES.put(outcome)
 
 

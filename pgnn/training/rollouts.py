@@ -167,7 +167,7 @@ def evaluate_runs(
     its loading plus its share of each group's time.
     """
     for dirs in runs_by_datamodule(run_dirs):
-        yield from _evaluate_runs_of_one_datamodule(dirs, trajectories)
+        yield from evaluate_runs_of_one_datamodule(dirs, trajectories)
 
 
 def runs_by_datamodule(run_dirs: Sequence[pathlib.Path]) -> list[list[pathlib.Path]]:
@@ -185,10 +185,11 @@ def runs_by_datamodule(run_dirs: Sequence[pathlib.Path]) -> list[list[pathlib.Pa
     return list(by_datamodule.values())
 
 
-def _evaluate_runs_of_one_datamodule(
+def evaluate_runs_of_one_datamodule(
     run_dirs: Sequence[pathlib.Path], trajectories: int | None
 ) -> Iterator[tuple[pathlib.Path, dict | ConfigError]]:
-    """``evaluate_runs`` of runs that share a data module (or fall back to their own, ``_load``)."""
+    """``evaluate_runs`` of runs already grouped by ``runs_by_datamodule`` (a run whose data module is not the
+    first's loads its own, ``_load``): what a ``pgnn.rollouts`` worker runs on its task, without grouping again."""
     datamodules: dict[str, ContactDataModule] = {}
     runs, groups, spent = [], {}, {}
     for run_dir in run_dirs:
