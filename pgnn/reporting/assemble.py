@@ -12,6 +12,7 @@ from pgnn.reporting.collect import Sweep
 from pgnn.reporting.sections.ablation import Ablation
 from pgnn.reporting.sections.base import Scope, Section
 from pgnn.reporting.sections.closed_loop_map import ClosedLoopMap
+from pgnn.reporting.sections.closed_loop_pairs import ClosedLoopPairs
 from pgnn.reporting.sections.completeness import Completeness
 from pgnn.reporting.sections.conditions_map import ConditionsMap
 from pgnn.reporting.sections.control_authority import ControlAuthority
@@ -25,11 +26,12 @@ from pgnn.reporting.sections.rollouts import Rollouts
 from pgnn.reporting.sections.tip_height import TipHeight
 from pgnn.reporting.tables import Cell, group
 
-# once, over every key: closed loop leads (the question a user of a model has), then one step, control
-# authority, and the paper's question (does the penalty help?)
+# once, over every key: closed loop leads (the question a user of a model has; each model, then pairs), then one
+# step, control authority, and the paper's question (does the penalty help?)
 SWEEP_SECTIONS: tuple[type[Section], ...] = (
     Completeness,
     ClosedLoopMap,
+    ClosedLoopPairs,
     OneStepMap,
     ControlAuthority,
     ConditionsMap,

@@ -1,4 +1,4 @@
-"""Statistics over seeds: bootstrap confidence intervals, paired ratios, the Wilcoxon signed-rank test.
+"""Statistics over seeds: bootstrap confidence intervals, paired ratios and differences, the Wilcoxon signed-rank test.
 
 Pure functions on plain numbers (numpy only). Every random draw comes from a generator seeded
 with :data:`BOOTSTRAP_SEED`, so a report built twice from the same runs prints the same intervals.
@@ -40,6 +40,19 @@ class PairedRatio:
     """
 
     ratio: float | None
+    ci: Interval | None
+    p_value: float | None
+    n: int
+
+
+@dataclasses.dataclass(frozen=True)
+class PairedDifference:
+    """Mean of the paired differences ``x - y`` over pairs, its bootstrap CI and Wilcoxon p.
+
+    As :class:`PairedRatio`: ``difference`` and ``p_value`` are None without pairs; ``ci`` is None with fewer than two.
+    """
+
+    difference: float | None
     ci: Interval | None
     p_value: float | None
     n: int
@@ -189,8 +202,38 @@ def geometric_mean_ratio(
     )
 
 
-def is_resolved(comparison: PairedRatio, *, alpha: float = ALPHA) -> bool:
-    """Whether a paired comparison is resolved: its ratio CI excludes 1 *and* Wilcoxon p < ``alpha``.
+def mean_difference(
+    x: Sequence[float],
+    y: Sequence[float],
+    *,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> PairedDifference:
+    """Mean of the paired differences ``x[i] - y[i]``, its bootstrap CI (:func:`bootstrap_mean_ci`, resampling
+    whole pairs) and :func:`wilcoxon_signed_rank` on the differences.
+
+    For quantities on an additive scale that may be 0 on either side (a fraction of trajectories, a penetration
+    depth), where :func:`geometric_mean_ratio` has no ratio.
+
+    Raises:
+        ValueError: the samples differ in length, or a value is not finite.
+    """
+    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired samples must be one-dimensional and of equal length, got {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("a difference needs finite values on both sides of every pair")
+    if a.size == 0:
+        return PairedDifference(None, None, None, 0)
+    d = a - b
+    ci = bootstrap_mean_ci(d, confidence=confidence, n_resamples=n_resamples, seed=seed)
+    return PairedDifference(float(d.mean()), ci, wilcoxon_signed_rank(d), int(d.size))
+
+
+def is_resolved(comparison: PairedRatio | PairedDifference, *, alpha: float = ALPHA) -> bool:
+    """Whether a paired comparison is resolved: its CI excludes no change (a ratio of 1, a difference of 0) *and*
+    Wilcoxon p < ``alpha``.
 
     Both, because with a handful of seeds the percentile bootstrap alone is too eager: with
     3 seeds its interval is the range of the per-seed ratios, so three ratios below 1 would
@@ -200,7 +243,8 @@ def is_resolved(comparison: PairedRatio, *, alpha: float = ALPHA) -> bool:
     """
     if comparison.ci is None or comparison.p_value is None:
         return False
-    return comparison.ci.excludes(1.0) and comparison.p_value < alpha
+    no_change = 1.0 if isinstance(comparison, PairedRatio) else 0.0
+    return comparison.ci.excludes(no_change) and comparison.p_value < alpha
 
 
 def holm_adjust(p_values: Sequence[float | None]) -> list[float | None]:

@@ -71,13 +71,14 @@ def run_value(run: Run, metric: str) -> float | None:
     return rollout_value(run, metric) if metric == "diverged_fraction" else trajectory_median(run, metric)
 
 
-def closed_loop_map(runs: list[Run], cells: list[Cell]) -> list[LoopEntry]:
-    """Every (section key, scenario of :data:`CONDITION_SCENARIOS`, model) with rollouts, in map order.
+def rolled_out(runs: list[Run], cells: list[Cell]) -> dict[tuple[SectionKey, str, str], tuple[Cell, list[Run]]]:
+    """(section key, scenario of :data:`CONDITION_SCENARIOS`, model) -> the model's cell and its runs with rollouts,
+    by seed, in map order; only the models with rollouts.json.
 
     A model's runs are those of its table cell (:func:`pgnn.reporting.tables.main_cell`: the paper's λ schedule
     for PGNN); the runs trained on fewer trajectories or another fold are not conditions of the map.
     """
-    entries = []
+    found = {}
     for key in sorted({c.key for c in cells}):
         in_key = [c for c in cells if c.key == key]
         for scenario in CONDITION_SCENARIOS:
@@ -90,10 +91,17 @@ def closed_loop_map(runs: list[Run], cells: list[Cell]) -> list[LoopEntry]:
                     if r.key == key and r.scenario == scenario and r.model == model and r.schedule == cell.schedule
                 ]
                 mine = sorted((r for r in mine if r.rollouts is not None), key=lambda r: (r.seed is None, r.seed))
-                if not mine:
-                    continue
-                values = {m: Stat.of([run_value(r, m) for r in mine]) for m in COLUMNS}
-                entries.append(LoopEntry(key, scenario, model, [r.seed for r in mine], values, len(cell.seeds)))
+                if mine:
+                    found[(key, scenario, model)] = (cell, mine)
+    return found
+
+
+def closed_loop_map(runs: list[Run], cells: list[Cell]) -> list[LoopEntry]:
+    """Every (section key, scenario, model) of :func:`rolled_out`, in map order, with :data:`COLUMNS` over seeds."""
+    entries = []
+    for (key, scenario, model), (cell, mine) in rolled_out(runs, cells).items():
+        values = {m: Stat.of([run_value(r, m) for r in mine]) for m in COLUMNS}
+        entries.append(LoopEntry(key, scenario, model, [r.seed for r in mine], values, len(cell.seeds)))
     return entries
 
 
