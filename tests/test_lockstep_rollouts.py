@@ -2,10 +2,11 @@
 
 The reference is ``evaluate_run``: each run alone, its model called on its own trajectories only,
 so a row given to the wrong model, reference or start point shows; the stacked networks' forward
-is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Ten tiny runs of one env
+is checked against ``DynamicsModule.predict`` (``test_a_stacked_row_is_its_own_model``). Eleven tiny runs of one env
 (helpers.configs.TINY_ENV, one epoch): two PGNN seeds and an FFNN (one stack of three members), a
 projected model (a stack of its own), models on the rigid-body prior (two residual seeds at ε = 0, one
-stack; a walled residual, another; a contact_force model at ε = 0.1, a third) and two baselines (rigid_body, constant).
+stack; a walled residual, another; two contact_force seeds at ε = 0.1, a third) and two baselines (rigid_body,
+constant).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ RUNS = {
     "residual1": ("model=residual", "seed=1"),  # with residual: a structured stack of two
     "residual_wall": ("model=residual_wall", "seed=1"),
     "contact_force": ("model=contact_force", "model.prior.error=0.1", "seed=0"),
+    "contact_force1": ("model=contact_force", "model.prior.error=0.1", "seed=1"),  # a contact_force stack of two
     "rigid_body": ("model=rigid_body",),
     "constant": ("model=constant",),
 }
@@ -114,8 +116,11 @@ def test_a_stacked_row_is_its_own_model(sweep):
     from pgnn.run_dir import RunDir
     from pgnn.sim import build_scene
 
-    names = ("pgnn0", "pgnn1", "ffnn", "residual", "residual_wall", "contact_force")
+    names = ("pgnn0", "pgnn1", "ffnn", "residual", "residual_wall", "contact_force", "contact_force1")
     nets = _networks(sweep, *names)
+    # the two contact_force members learnt from the same data: give one another force scale, so a row scaled by
+    # the other member's shows (rows per member differ from the members per stack, as in a study's rollouts)
+    nets[-1].normaliser.force_scale.mul_(3.0)
     scene = build_scene(RunDir(sweep / "pgnn0").load_config().scenario.envs.flat_horizontal)
     rng = np.random.default_rng(0)
     b = 24

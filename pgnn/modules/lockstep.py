@@ -66,7 +66,7 @@ class _Stack:
             self.scene = scene
             self.prior = rigid_body_prior(scene, error=first.prior["error"], seed=first.prior["seed"])
             self.stats |= {k: _stacked(norms, k) for k in ("x_varied", "r_mean", "r_std")}
-            self.stats["force_scale"] = _stacked(norms, "force_scale")[:, 0]  # (K, 1): per member, any row
+            self.stats["force_scale"] = _stacked(norms, "force_scale")  # (K, 1): per member, any of its rows
             self.floor = torch.stack([m.dist_floor for m in norms])  # (K,) float64
             extra = EXTRA_PARAMETERS[self.structure]  # (K, 1, 1) each, as a group's
             self.extra = [torch.stack([getattr(n, e).detach() for n in networks]) for e in extra]
