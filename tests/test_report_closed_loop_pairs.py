@@ -155,8 +155,11 @@ def test_a_resolved_comparison_names_the_lower_arm_and_a_mixed_one_is_not_bold(s
     prior = rows[("`smooth, prior error 0.1`", "residual (prior error 0) → residual")]
     assert prior[5].endswith("residual (prior error 0) lower**")  # the exact prior tracks closer on every seed
     count = next(line for line in section.splitlines() if "comparisons are resolved" in line)
-    assert count.endswith(f"where about {stats.ALPHA * 18:.1f} would be by chance alone.")  # 6 pairs x 3 metrics
+    assert f"where about {stats.ALPHA * 18:.1f} would be by chance alone." in count  # 6 pairs x 3 metrics
+    # fewer diverged on every seed: PGNN than FFNN, residual than FFNN at both errors; no other pair diverges
+    assert "(diverged fraction 3, 3 of them with the model lower; tip RMS" in count
     assert "; 0 after Holm's adjustment)" in count  # 6 pairs give p >= 2/64, and 18 x 2/64 > 0.05
+    assert count.endswith("‡ is out of reach at this size.")
 
 
 def test_a_paired_difference_is_the_mean_with_its_interval_and_signed_rank_test():

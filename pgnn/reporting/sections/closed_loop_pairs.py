@@ -34,11 +34,12 @@ PAIRS = (
     ("ffnn", "contact_force", "structure"),
     ("residual", "residual_wall", "wall"),
 )
-# metric of closed_loop_map.COLUMNS -> (column heading, paired as a difference (True) or a ratio reference / model)
+# metric of closed_loop_map.COLUMNS -> (column heading, short name, paired as a difference (True) or a ratio
+# reference / model)
 METRICS = {
-    "diverged_fraction": ("Δ diverged fraction (model − reference)", True),
-    "tracking_rms_mm": ("reference / model, median tip RMS", False),
-    "penetration_max_mm": ("Δ median max penetration, mm (model − reference)", True),
+    "diverged_fraction": ("Δ diverged fraction (model − reference)", "diverged fraction", True),
+    "tracking_rms_mm": ("reference / model, median tip RMS", "tip RMS", False),
+    "penetration_max_mm": ("Δ median max penetration, mm (model − reference)", "penetration", True),
 }
 Arm = tuple[SectionKey, str, str]  # (section key, scenario, model)
 
@@ -100,7 +101,7 @@ def compare(reference: list[Run], model: list[Run], metric: str) -> stats.Paired
     left out)."""
     theirs = {r.seed: run_value(r, metric) for r in reference}
     mine = {r.seed: run_value(r, metric) for r in model}
-    difference = METRICS[metric][1]
+    difference = METRICS[metric][2]
     seeds = [s for s in sorted(set(theirs) & set(mine), key=str) if _usable(theirs[s], difference)]
     seeds = [s for s in seeds if _usable(mine[s], difference)]
     if difference:
@@ -161,7 +162,7 @@ def pairs_markdown(comparisons: list[LoopComparison]) -> list[str]:
         "where the diverged fractions differ the medians cover different windows: read them beside the diverged "
         "fraction.",
         "",
-        "| regime | Environment | reference → model | asks | " + " | ".join(h for h, _ in METRICS.values()) + " |",
+        "| regime | Environment | reference → model | asks | " + " | ".join(h for h, _, _ in METRICS.values()) + " |",
         "|---|---|---|---|" + "---|" * len(METRICS),
     ]
     for c in comparisons:
@@ -193,11 +194,23 @@ def _comparison_text(comparison: LoopComparison, metric: str) -> str:
 
 
 def _count_line(tested: list[tuple[LoopComparison, str]], n_tests: int, chance: float) -> str:
-    model_lower = sum(c.resolved(m) and c.model_lower(m) for c, m in tested)
-    reference_lower = sum(c.resolved(m) and not c.model_lower(m) for c, m in tested)
+    """How many comparisons are resolved, in all and per metric (which arm is lower), against the chance count."""
+    counts = []
+    for metric, (_, name, _) in METRICS.items():
+        mine = [c for c, m in tested if m == metric and c.resolved(m)]
+        lower = sum(c.model_lower(metric) for c in mine)
+        counts.append(f"{name} {len(mine)}, {lower} of them with the model lower")
+    resolved = sum(c.resolved(m) for c, m in tested)
     after_holm = sum(c.resolved_after_holm(m) for c, m in tested)
-    return (
-        f"{model_lower + reference_lower} of the {n_tests} comparisons are resolved ({model_lower} with the model "
-        f"lower than its reference, {reference_lower} with the reference lower; {after_holm} after Holm's "
+    line = (
+        f"{resolved} of the {n_tests} comparisons are resolved ({'; '.join(counts)}; {after_holm} after Holm's "
         f"adjustment), where about {chance:.1f} would be by chance alone."
     )
+    most_pairs = max(c.paired[m].n for c, m in tested)
+    if stats.smallest_p_value(most_pairs) * n_tests >= stats.ALPHA:
+        line += (
+            f" With {most_pairs} pairs the exact test's smallest p is {stats.smallest_p_value(most_pairs):.3g}, so "
+            f"after Holm's adjustment for {n_tests} comparisons none can reach p < {stats.ALPHA:g}: ‡ is out of "
+            "reach at this size."
+        )
+    return line
