@@ -185,10 +185,8 @@ def geometric_mean_ratio(
     Raises:
         ValueError: the samples differ in length, or a value is not a finite positive number.
     """
-    a, b = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
-    if a.shape != b.shape or a.ndim != 1:
-        raise ValueError(f"paired samples must be one-dimensional and of equal length, got {a.shape} and {b.shape}")
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a > 0) and np.all(b > 0)):
+    a, b = _paired_samples(numerator, denominator)
+    if not (np.all(a > 0) and np.all(b > 0)):
         raise ValueError("a ratio needs finite values > 0 on both sides of every pair")
     if a.size == 0:
         return PairedRatio(None, None, None, 0)
@@ -219,16 +217,22 @@ def mean_difference(
     Raises:
         ValueError: the samples differ in length, or a value is not finite.
     """
-    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    if a.shape != b.shape or a.ndim != 1:
-        raise ValueError(f"paired samples must be one-dimensional and of equal length, got {a.shape} and {b.shape}")
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        raise ValueError("a difference needs finite values on both sides of every pair")
+    a, b = _paired_samples(x, y)
     if a.size == 0:
         return PairedDifference(None, None, None, 0)
     d = a - b
     ci = bootstrap_mean_ci(d, confidence=confidence, n_resamples=n_resamples, seed=seed)
     return PairedDifference(float(d.mean()), ci, wilcoxon_signed_rank(d), int(d.size))
+
+
+def _paired_samples(x: Sequence[float], y: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """``x`` and ``y`` as float arrays, checked: one-dimensional, of equal length, finite."""
+    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired samples must be one-dimensional and of equal length, got {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("paired samples need finite values on both sides of every pair")
+    return a, b
 
 
 def is_resolved(comparison: PairedRatio | PairedDifference, *, alpha: float = ALPHA) -> bool:
