@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 
 from hydra_plugins.pgnn_ensemble_launcher import _composing
 from hydra_plugins.pgnn_ensemble_launcher._grouping import Job, heaviest_first, make_groups
-from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE
+from hydra_plugins.pgnn_ensemble_launcher._manifest import MANIFEST_FILE, Manifest
 from hydra_plugins.pgnn_ensemble_launcher._worker import PGNN_TASK, standalone_config
 from pgnn import report
 from pgnn.reporting.collect import collect
@@ -171,6 +171,20 @@ def test_jobs_are_grouped_by_what_they_share_and_a_failing_job_fails_alone(tmp_p
         assert job["status"] == "FAILED" and "lambda_imp = -1 is invalid" in job["error"]
         assert not (sweep / job["dir"]).exists()
     assert list((sweep / ".submitit").iterdir())  # submitit's own files: the groups' pickles and logs
+
+
+def test_launches_into_one_sweep_dir_at_once_each_keep_their_entry(tmp_path):
+    """Two slices of a sweep side by side: each launch's entry survives the other's writes, in its place."""
+    first = Manifest(tmp_path, {"n_jobs": 1}, [], [])
+    second = Manifest(tmp_path, {"n_jobs": 2}, [], [])  # started before the first wrote anything
+    first.write({})
+    second.write({})
+    first.write({})  # the first launch's end: its entry is replaced, the second's kept
+    launches = _launches(tmp_path)
+    assert [launch["n_jobs"] for launch in launches] == [1, 2]
+    assert len({launch["id"] for launch in launches}) == 2
+    Manifest(tmp_path, {"n_jobs": 3}, [], []).write({})  # a later launch goes after them
+    assert [launch["n_jobs"] for launch in _launches(tmp_path)] == [1, 2, 3]
 
 
 def test_a_bad_launcher_setting_is_one_error_line_before_any_directory_is_made(tmp_path, data_dir):

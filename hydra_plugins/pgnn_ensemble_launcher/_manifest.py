@@ -1,7 +1,9 @@
 """``<sweep dir>/ensemble_groups.json``: every launch's groups, their members' directories and statuses.
 
 A launch whose jobs all run one at a time (another task function, ``hydra.job.chdir=true``) writes none,
-as Hydra's basic launcher would not.
+as Hydra's basic launcher would not. Launches into one sweep directory may run at once (slices of a sweep
+side by side): each write reads the file again under a lock and replaces this launch's own entry (its ``id``),
+so no launch's entry is lost to another's.
 """
 
 import datetime
@@ -19,21 +21,22 @@ MANIFEST_FILE = "ensemble_groups.json"  # in the sweep directory
 
 
 class Manifest:
-    """``<sweep dir>/ensemble_groups.json``: one entry per launch, appended to what earlier launches wrote."""
+    """``<sweep dir>/ensemble_groups.json``: one entry per launch, after those of the launches before it."""
 
     def __init__(self, sweep_dir: pathlib.Path, settings: dict[str, Any], jobs: list[Job], groups: list[Group]):
         self.path = sweep_dir / MANIFEST_FILE
         self.root = os.path.abspath(sweep_dir)
         self.jobs, self.groups = jobs, groups
-        try:
-            self.earlier = json.loads(self.path.read_text())["launches"]
-        except (OSError, ValueError, KeyError, TypeError):
-            self.earlier = []
-        self.launch = {"started": datetime.datetime.now().isoformat(timespec="seconds"), **settings}
+        from pgnn.training.identity import run_id  # pgnn's, once a launch has jobs to train
+
+        started = datetime.datetime.now().isoformat(timespec="seconds")
+        self.launch = {"id": run_id(), "started": started, **settings}
 
     def write(self, returns: dict[int, JobReturn]) -> None:
-        """This launch's entry with the statuses in ``returns`` (by job number), after the earlier ones."""
+        """This launch's entry with the statuses in ``returns`` (by job number): in its place among the launches
+        the file holds now, or after them the first time."""
         from pgnn.atomic import write_json_atomic
+        from pgnn.locks import exclusive
 
         grouped = {job.num for group in self.groups for job in group.jobs}
         alone = [job for job in self.jobs if job.alone is not None]
@@ -49,7 +52,22 @@ class Manifest:
         }
         if alone:  # jobs the launcher could not stack, run one at a time in the launcher's process
             launch["one_at_a_time"] = [{**self._entry(job, returns), "why": job.alone} for job in alone]
-        write_json_atomic(self.path, {"launches": [*self.earlier, launch]})
+        with exclusive(self.path.with_name(self.path.name + ".lock")):
+            launches = self._launches()
+            mine = [i for i, entry in enumerate(launches) if entry.get("id") == launch["id"]]
+            if mine:
+                launches[mine[0]] = launch
+            else:
+                launches.append(launch)
+            write_json_atomic(self.path, {"launches": launches})
+
+    def _launches(self) -> list[dict[str, Any]]:
+        """The launches the file holds (none where it is missing or unreadable)."""
+        try:
+            launches = json.loads(self.path.read_text())["launches"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return []
+        return [entry for entry in launches if isinstance(entry, dict)] if isinstance(launches, list) else []
 
     def _entry(self, job: Job, returns: dict[int, JobReturn]) -> dict[str, Any]:
         ret = returns.get(job.num)
