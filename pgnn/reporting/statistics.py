@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -265,6 +265,17 @@ def holm_adjust(p_values: Sequence[float | None]) -> list[float | None]:
         running = max(running, min(1.0, (m - rank) * p))
         adjusted[i] = running
     return adjusted
+
+
+def holm_adjust_each(p_values: Sequence[Mapping[str, float | None]]) -> list[dict[str, float | None]]:
+    """:func:`holm_adjust` over every p-value of every entry at once (a table's rows, each with its metrics' p):
+    each entry's p-values, adjusted for the number of them in all, under the same keys."""
+    flat = [(i, key) for i, entry in enumerate(p_values) for key in entry]
+    adjusted = holm_adjust([p_values[i][key] for i, key in flat])
+    out: list[dict[str, float | None]] = [{} for _ in p_values]
+    for (i, key), p in zip(flat, adjusted, strict=True):
+        out[i][key] = p
+    return out
 
 
 def describe(

@@ -123,3 +123,16 @@ def cell_text(stat: Stat, n_row: int) -> str:
     """A table cell: mean [95 % CI], with its n where that differs from the row's number of seeds."""
     text = stat.format()
     return f"{text} (n = {stat.n})" if stat.mean is not None and stat.n != n_row else text
+
+
+def holm_out_of_reach(most_pairs: int, n_tests: int) -> str:
+    """The sentence a count of resolved comparisons ends with when no comparison can pass Holm's adjustment for
+    ``n_tests`` with at most ``most_pairs`` pairs (the exact test's smallest p times ``n_tests`` is >= alpha); ""
+    otherwise."""
+    smallest = stats.smallest_p_value(most_pairs)
+    if smallest * n_tests < stats.ALPHA:
+        return ""
+    return (
+        f" With {most_pairs} pairs the exact test's smallest p is {smallest:.3g}, so after Holm's adjustment for "
+        f"{n_tests} comparisons none can reach p < {stats.ALPHA:g}: ‡ is out of reach at this size."
+    )

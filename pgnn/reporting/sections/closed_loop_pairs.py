@@ -21,7 +21,7 @@ import dataclasses
 from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Run
 from pgnn.reporting.section_key import EXACT_PRIOR, SectionKey
-from pgnn.reporting.sections.base import Scope, Section
+from pgnn.reporting.sections.base import Scope, Section, holm_out_of_reach
 from pgnn.reporting.sections.closed_loop_map import rolled_out, run_value
 from pgnn.reporting.tables import BASELINE_MODELS, SCENARIO_LABELS, Cell, model_label
 
@@ -120,12 +120,8 @@ def closed_loop_pairs(runs: list[Run], cells: list[Cell]) -> list[LoopComparison
     for reference, model, question in arm_pairs(arms):
         paired = {m: compare(arms[reference], arms[model], m) for m in METRICS}
         found.append(LoopComparison(reference, model, question, paired))
-    tests = [(i, m) for i, c in enumerate(found) for m in METRICS if c.paired[m].p_value is not None]
-    adjusted = stats.holm_adjust([found[i].paired[m].p_value for i, m in tests])
-    holm: dict[int, dict[str, float | None]] = {}
-    for (i, metric), p in zip(tests, adjusted, strict=True):
-        holm.setdefault(i, {})[metric] = p
-    return [dataclasses.replace(c, holm_p=holm.get(i, {})) for i, c in enumerate(found)]
+    holm = stats.holm_adjust_each([{m: c.paired[m].p_value for m in METRICS} for c in found])
+    return [dataclasses.replace(c, holm_p=adjusted) for c, adjusted in zip(found, holm, strict=True)]
 
 
 class ClosedLoopPairs(Section):
@@ -206,11 +202,4 @@ def _count_line(tested: list[tuple[LoopComparison, str]], n_tests: int, chance: 
         f"{resolved} of the {n_tests} comparisons are resolved ({'; '.join(counts)}; {after_holm} after Holm's "
         f"adjustment), where about {chance:.1f} would be by chance alone."
     )
-    most_pairs = max(c.paired[m].n for c, m in tested)
-    if stats.smallest_p_value(most_pairs) * n_tests >= stats.ALPHA:
-        line += (
-            f" With {most_pairs} pairs the exact test's smallest p is {stats.smallest_p_value(most_pairs):.3g}, so "
-            f"after Holm's adjustment for {n_tests} comparisons none can reach p < {stats.ALPHA:g}: ‡ is out of "
-            "reach at this size."
-        )
-    return line
+    return line + holm_out_of_reach(max(c.paired[m].n for c, m in tested), n_tests)

@@ -13,7 +13,7 @@ import dataclasses
 from pgnn.reporting import statistics as stats
 from pgnn.reporting.collect import Run
 from pgnn.reporting.section_key import SectionKey
-from pgnn.reporting.sections.base import HEADLINE_NOTE, Scope, Section, cell_text
+from pgnn.reporting.sections.base import HEADLINE_NOTE, Scope, Section, cell_text, holm_out_of_reach
 from pgnn.reporting.sections.conditions_map import CONDITION_SCENARIOS
 from pgnn.reporting.tables import (
     BASELINE_MODELS,
@@ -93,12 +93,8 @@ def one_step_map(runs: list[Run], cells: list[Cell]) -> list[OneStepEntry]:
             ffnn_runs, mine = _runs_of(runs, ffnn), _runs_of(runs, cell)
             against = {m: paired_by_seed(ffnn_runs, mine, metric=m) for m in HEADLINE_COLUMNS}
         entries.append(OneStepEntry(cell.key, cell.scenario, cell, against))
-    flat = [(i, m) for i, e in enumerate(entries) for m in e.against]
-    adjusted = stats.holm_adjust([entries[i].against[m].p_value for i, m in flat])
-    holm: dict[int, dict[str, float | None]] = {}
-    for (i, metric), p in zip(flat, adjusted, strict=True):
-        holm.setdefault(i, {})[metric] = p
-    return [dataclasses.replace(e, holm_p=holm.get(i, {})) for i, e in enumerate(entries)]
+    holm = stats.holm_adjust_each([{m: r.p_value for m, r in e.against.items()} for e in entries])
+    return [dataclasses.replace(e, holm_p=adjusted) for e, adjusted in zip(entries, holm, strict=True)]
 
 
 def _runs_of(runs: list[Run], cell: Cell) -> list[Run]:
@@ -167,13 +163,7 @@ def one_step_markdown(entries: list[OneStepEntry]) -> list[str]:
         f"{worse} with FFNN better; {after_holm} after Holm's adjustment), where about {chance:.1f} would be by "
         "chance alone.",
     ]
-    most_pairs = max(e.against[m].n for e, m in compared)
-    if stats.smallest_p_value(most_pairs) * n_tests >= stats.ALPHA:
-        lines[-1] += (
-            f" With {most_pairs} pairs the exact test's smallest p is {stats.smallest_p_value(most_pairs):.3g}, so "
-            f"after Holm's adjustment for {n_tests} comparisons none can reach p < {stats.ALPHA:g}: ‡ is out of "
-            "reach at this size."
-        )
+    lines[-1] += holm_out_of_reach(max(e.against[m].n for e, m in compared), n_tests)
     return [*lines, ""]
 
 
