@@ -197,6 +197,36 @@ def test_tensorboard_hparams_hold_the_runs_settings_and_final_metrics(pgnn_run):
     assert scalars["hparams/best_val_mse"] == pytest.approx(results["best_val_mse"], rel=1e-6)
 
 
+def test_the_test_figures_contact_shading_is_what_an_axvspan_per_contact_period_draws():
+    """Dithered data chatter in and out of contact (hundreds of periods): the figure draws them as one artist a
+    panel, pixel for pixel what matplotlib's ``axvspan`` draws with one patch a period, up to the last sample."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pgnn.callbacks.figures import trajectory_figure
+
+    rng = np.random.default_rng(0)
+    t = np.arange(1000) * 0.002
+    phi = (rng.random(1000) > 0.4).astype(float)
+    phi[-3:] = 1.0  # in contact to the end: the last period ends one sample after t[-1]
+    y, pred = rng.normal(size=(1000, 7)), rng.normal(size=(1000, 7))
+    starts = [i for i in range(1000) if phi[i] and (i == 0 or not phi[i - 1])]
+    stops = [i for i in range(1000) if phi[i] and (i == 999 or not phi[i + 1])]
+    assert len(starts) > 200
+    pixels = []
+    for shaded in (True, False):
+        fig = trajectory_figure(t=t, qdd_true=y, qdd_pred=pred, phi=phi if shaded else np.zeros(1000), title="x")
+        if not shaded:  # the reference: the same figure unshaded, then one axvspan a period, laid out again
+            for ax in fig.axes:
+                for a, b in zip(starts, stops, strict=True):
+                    ax.axvspan(t[a], t[b] + 0.002, color="tab:orange", alpha=0.15, lw=0)  # under the lines
+            fig.tight_layout()
+        fig.canvas.draw()
+        pixels.append(np.array(fig.canvas.buffer_rgba()))
+        plt.close(fig)
+    assert np.array_equal(pixels[0], pixels[1])
+
+
 def test_the_test_figure_is_matplotlibs_own_rendering_in_the_png_and_in_tensorboard(tmp_path):
     import io
     import types

@@ -14,15 +14,22 @@ def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarr
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # imported lazily: only the test-time figure needs it
+    from matplotlib.collections import PolyCollection
 
     n = qdd_true.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n), dpi=100, sharex=True, squeeze=False)
     contact = phi > 0.5
     edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    spans = [(t[start], t[stop - 1] + dt) for start, stop in zip(edges[::2], edges[1::2], strict=True)]
     for j, ax in enumerate(axes[:, 0]):
-        for start, stop in zip(edges[::2], edges[1::2], strict=True):
-            ax.axvspan(t[start], t[stop - 1] + dt, color="tab:orange", alpha=0.15, lw=0)
+        if spans:  # one artist for every contact period (dithered data: hundreds per panel), not one patch each
+            boxes = [[(x0, 0), (x0, 1), (x1, 1), (x1, 0)] for x0, x1 in spans]  # x in data, y in axes units
+            shade = PolyCollection(
+                boxes, facecolors="tab:orange", alpha=0.15, linewidths=0, transform=ax.get_xaxis_transform()
+            )
+            ax.add_collection(shade, autolim=False)
+            ax.update_datalim([(x, 0) for span in spans for x in span], updatey=False)  # as axvspan: x only
         ax.plot(t, qdd_true[:, j], color="k", lw=1.0, label="true")
         ax.plot(t, qdd_pred[:, j], color="tab:blue", lw=1.0, label="predicted")
         ax.set_ylabel(f"q̈{j + 1}")
