@@ -16,7 +16,10 @@ from pgnn.reporting.statistics import (
     describe,
     format_estimate,
     geometric_mean_ratio,
+    holm_adjust,
     is_resolved,
+    is_resolved_after_holm,
+    mean_difference,
     smallest_p_value,
     verdict,
     wilcoxon_signed_rank,
@@ -177,6 +180,22 @@ def test_clearly_different_pairs_are_resolved():
     assert is_resolved(r) and verdict(r) == "PGNN lower"
     assert describe(r).startswith("PGNN lower (FFNN / PGNN 2") and "p = 0.00781, 8 seeds)" in describe(r)
     assert verdict(geometric_mean_ratio(pgnn, ffnn), numerator="PGNN", denominator="FFNN") == "PGNN lower"
+
+
+def test_resolved_after_holm_needs_the_comparison_resolved_and_its_adjusted_p_below_alpha():
+    rng = np.random.default_rng(2)
+    ffnn = rng.uniform(1.0, 3.0, size=8)
+    clear = geometric_mean_ratio(ffnn, ffnn * 0.5 * np.exp(rng.normal(0, 0.05, size=8)))  # p = 2/256
+    unclear = geometric_mean_ratio([1.0, 2.0, 1.5, 1.2, 0.9, 1.1, 1.3], [1.1, 1.8, 1.6, 1.1, 1.0, 1.0, 1.35])
+    three = geometric_mean_ratio([2.0, 3.0, 2.5], [1.0, 1.2, 1.1])  # CI excludes 1, p = 0.25
+    # Holm over 5 comparisons: the smallest p times 5, 0.0390625 < 0.05; over 7, 0.0546875 > 0.05
+    assert is_resolved_after_holm(clear, holm_adjust([clear.p_value, 0.5, 0.6, 0.7, 0.8])[0])
+    assert not is_resolved_after_holm(clear, holm_adjust([clear.p_value, *[0.5] * 6])[0])
+    assert not is_resolved_after_holm(clear, None)  # not adjusted
+    assert not is_resolved_after_holm(None, 0.001)  # no comparison
+    assert not is_resolved_after_holm(unclear, 0.001) and not is_resolved_after_holm(three, 0.001)
+    six = mean_difference([0.0] * 6, [0.75] * 6)  # a difference: every seed 0.75 apart, p = 2/64
+    assert is_resolved_after_holm(six, 2 / 64) and not is_resolved_after_holm(six, 0.05)
 
 
 def test_a_comparison_with_no_consistent_direction_is_not_resolved():

@@ -251,6 +251,14 @@ def is_resolved(comparison: PairedRatio | PairedDifference, *, alpha: float = AL
     return comparison.ci.excludes(no_change) and comparison.p_value < alpha
 
 
+def is_resolved_after_holm(
+    comparison: PairedRatio | PairedDifference | None, holm_p: float | None, *, alpha: float = ALPHA
+) -> bool:
+    """Resolved (:func:`is_resolved`; None: no comparison) and still p < ``alpha`` after Holm's adjustment
+    (``holm_p``, :func:`holm_adjust` over the table's comparisons; None: not adjusted)."""
+    return comparison is not None and is_resolved(comparison, alpha=alpha) and holm_p is not None and holm_p < alpha
+
+
 def holm_adjust(p_values: Sequence[float | None]) -> list[float | None]:
     """Holm's step-down adjustment of p-values for testing them all (None stays None and is not counted).
 

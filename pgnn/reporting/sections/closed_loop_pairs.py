@@ -60,8 +60,7 @@ class LoopComparison:
 
     def resolved_after_holm(self, metric: str) -> bool:
         """Resolved, and still p < alpha after Holm's adjustment for the section's number of comparisons."""
-        p = self.holm_p.get(metric)
-        return self.resolved(metric) and p is not None and p < stats.ALPHA
+        return stats.is_resolved_after_holm(self.paired[metric], self.holm_p.get(metric))
 
     def model_lower(self, metric: str) -> bool:
         """Whether the estimate says the model's value is the lower of the two (fewer diverged, closer, shallower)."""

@@ -43,7 +43,7 @@ class MapEntry:
     @property
     def resolved_after_holm(self) -> bool:
         """Resolved, and still p < alpha after Holm's adjustment for the map's number of comparisons."""
-        return self.resolved and self.holm_p is not None and self.holm_p < stats.ALPHA
+        return stats.is_resolved_after_holm(self.ratio, self.holm_p)
 
 
 def conditions_map(runs: list[Run], cells: list[Cell]) -> list[MapEntry]:

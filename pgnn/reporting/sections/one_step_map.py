@@ -50,8 +50,7 @@ class OneStepEntry:
 
     def resolved_after_holm(self, metric: str) -> bool:
         """Resolved, and still p < alpha after Holm's adjustment for the map's number of comparisons."""
-        p = self.holm_p.get(metric)
-        return self.resolved(metric) and p is not None and p < stats.ALPHA
+        return stats.is_resolved_after_holm(self.against.get(metric), self.holm_p.get(metric))
 
 
 def map_cells(runs: list[Run], cells: list[Cell]) -> list[Cell]:
