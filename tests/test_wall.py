@@ -133,7 +133,7 @@ def test_runs_with_and_without_the_wall_train_in_one_group_each_as_alone(tmp_pat
     networks = [DynamicsModule.load(r["checkpoint"]) for r in together]
     assert [n.prior.get("wall_hz") for n in networks] == [None, 7.96]
     weights = [n.net.state_dict() for n in networks]
-    for key, value in weights[0].items():  # training twins (tests/test_training_twins.py): one member's steps
+    for key, value in weights[0].items():  # float32 rounding: two members of one step are not bitwise alike
         torch.testing.assert_close(weights[1][key], value, rtol=1e-5, atol=1e-6, msg=key)
     for model, res in zip(models, together, strict=True):
         alone, _ = run(tmp_path / f"alone_{model}", data_dir, f"model={model}", "trainer.compile=false", "seed=4")

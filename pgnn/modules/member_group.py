@@ -33,7 +33,7 @@ from pgnn.modules.gradient_probe import active_cosine, anneal, gradient_probe
 from pgnn.modules.lambda_rules import ReLoBRaLo
 from pgnn.modules.lightning_compat import count_optimizer_steps, steps_left
 from pgnn.modules.member_evaluation import MemberEvaluation
-from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec, training_twins
+from pgnn.modules.member_settings import AdamSettings, MemberSettings, MemberSpec
 from pgnn.modules.member_step import TERMS, MemberStep, denormals_flushed
 from pgnn.modules.minibatches import minibatches
 from pgnn.modules.networks import member_net
@@ -119,7 +119,6 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         self.specs = specs
         self.schedules = [s.build_schedule() for s in specs]  # epoch -> λ; None: λ = 0 (FFNN)
         self.settings = MemberSettings(specs, self.schedules)
-        self.twins = training_twins(specs)  # a member that trains exactly as an earlier one: stepped once for both
         self.settings.variants = dataclasses.replace(self.settings.variants, structure=structure)
         self.adam = adam
         self.batch_size = int(batch_size)
@@ -132,7 +131,6 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         self._hyper: Tensor | None = None
         self._sums = EpochSums()
         self._compact: Tensor | None = None
-        self._shadows: list[tuple[int, int]] = []  # this epoch's (member, twin) pairs: the member copies its twin
         self._steps_done = 0
         self._bad_step: Tensor | None = None
         self._epoch_steps = 0
@@ -225,8 +223,7 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         self._train_rows = 0
         self._epoch_steps = 0
         self._bad_step = None
-        self._shadows = compaction.shadowed(self.active.tolist(), self.twins)
-        chosen = compaction.compaction(self.active.tolist(), self._shadows)
+        chosen = compaction.compaction(self.active.tolist())
         self._compact = None if chosen is None else torch.tensor(chosen, device=self.active.device)
         self.projected.copy_(self.settings.projected_at(self.current_epoch))
 
@@ -235,8 +232,7 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
 
         A block holds several minibatches so that Lightning's per-step bookkeeping runs once per
         block; the sequence of minibatches and updates is the same as feeding them one by one.
-        Only this epoch's ``compaction`` of the members is stepped (all of them until some stop, but one of two
-        training twins: the other gets its twin's state after the block, ``pgnn.modules.compaction``).
+        Only this epoch's ``compaction`` of the members is stepped (all of them until some stop).
         Every ``probe_every`` steps a gradient probe measures ∇L_MSE against ∇L_IMP (the cosine,
         and the annealing members' λ update) before the step.
         """
@@ -268,9 +264,6 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
                 [full_settings[key] for key in STATEFUL_SETTINGS], [settings[key] for key in STATEFUL_SETTINGS], chosen
             )
             stacked = {key: compaction.spread(values, chosen, self.k, dim=1) for key, values in stacked.items()}
-            compaction.copy_twins([t for ts in full for t in ts], self._shadows)
-            compaction.copy_twins([full_settings[key] for key in STATEFUL_SETTINGS], self._shadows)
-            compaction.copy_twins(list(stacked.values()), self._shadows, dim=1)
         weights = torch.tensor(sizes, dtype=block["x"].dtype, device=block["x"].device).unsqueeze(1)
         for key, values in stacked.items():
             self._sums.add(f"train/{key}", (values * weights).sum(0))
@@ -323,7 +316,6 @@ class MemberGroup(MemberEvaluation, L.LightningModule):
         cosine, count = active_cosine(stats, settings)
         if chosen is not None:
             cosine, count = (compaction.spread(v, chosen, self.k) for v in (cosine, count))
-            compaction.copy_twins([cosine, count], self._shadows)
         self._sums.add("probe/cosine", cosine)
         self._sums.add("probe/count", count)
         due = [every > 0 and self._steps_done % every == 0 for every in self.settings.anneal_every]

@@ -4,8 +4,6 @@ members' settings as tensors (``MemberSettings``), built once from the specs.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -40,8 +38,8 @@ class MemberSpec:
         seed: The member's seed: its network's initial weights, minibatch order and ReLoBRaLo lookback
             draws (None: initial weights from the global RNG, order and draws of seed 0).
         wall_hz: The wall of a model on the prior (``model.prior.wall_hz``, ``pgnn.modules.wall``), or None.
-            It never acts on training rows, so members with and without it train alike (``training_twins``: the
-            group steps one of them); it acts on the member's validation and test predictions.
+            It never acts on training rows, so members with and without it train alike; it acts on the
+            member's validation and test predictions.
     """
 
     use_penalty: bool
@@ -63,23 +61,6 @@ class MemberSpec:
         if not self.use_penalty or self.lambda_schedule is None:
             return None
         return hydra.utils.instantiate(self.lambda_schedule)
-
-
-def training_twins(specs: Sequence[MemberSpec]) -> list[int | None]:
-    """Each member's training twin: the first member before it that takes exactly its optimiser steps (None: none).
-
-    Two members train alike when their specs differ only in the wall (``wall_hz`` never acts on training rows)
-    and they have a seed (the same initial weights, minibatches and draws; a member without one draws its
-    weights from the global RNG). A group steps one of them and copies its state to the other
-    (``pgnn.modules.compaction``) while both train; their validation, early stopping and tests stay their own.
-    """
-    first: dict[str, int] = {}
-    twins: list[int | None] = []
-    for k, spec in enumerate(specs):
-        key = json.dumps(dataclasses.asdict(dataclasses.replace(spec, wall_hz=None)), sort_keys=True, default=str)
-        twin = first.setdefault(key, k) if spec.seed is not None else k
-        twins.append(None if twin == k else twin)
-    return twins
 
 
 @dataclass(frozen=True)
