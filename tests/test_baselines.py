@@ -109,8 +109,8 @@ def _mass(scene, q: np.ndarray) -> np.ndarray:
 
 def test_baselines_are_scored_as_networks_are_in_each_test_envs_scene(dm, monkeypatch):
     built = []
-    real = baselines.build_scene
-    monkeypatch.setattr(baselines, "build_scene", lambda cfg: built.append(cfg.name) or real(cfg))
+    real = dm.scene
+    monkeypatch.setattr(dm, "scene", lambda name: built.append(name) or real(name))
     out = baselines.baseline_test_outputs("rigid_body", dm)
     assert built == ["incline_horizontal"]
     metrics = score_test_outputs(out)

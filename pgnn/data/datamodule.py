@@ -36,7 +36,7 @@ from pgnn.data.splits import HOLDOUTS, Split, largest_radius_trajectories, split
 from pgnn.errors import ConfigError
 from pgnn.modules.normaliser import Normaliser
 from pgnn.modules.structure import PRIOR_FIELDS
-from pgnn.sim import build_scene
+from pgnn.sim import Scene, build_scene
 from pgnn.sim.authority import tip_jacobians
 from pgnn.sim.prior import rigid_body_prior
 
@@ -283,8 +283,10 @@ class ContactDataModule(L.LightningDataModule):
             rows["j_tip"] = self._tip_jacobian(name, a["q"][mask], a["phi"][mask], a["jc"][mask])
         return rows
 
-    def _scene(self, name: str):
-        if name not in self._scenes:  # one scene (and so one cached prior) per env, for all three parts
+    def scene(self, name: str) -> Scene:
+        """Env ``name``'s compiled scene, built once per data module: for its prior's terms and tip Jacobians, and
+        for what its users evaluate in that env (the baselines, the control metrics, the rollouts)."""
+        if name not in self._scenes:  # one scene (and so one cached prior, rigid_body_prior) per env
             self._scenes[name] = build_scene(self.envs[name])
         return self._scenes[name]
 
@@ -298,12 +300,12 @@ class ContactDataModule(L.LightningDataModule):
         j_tip = jc.astype(np.float32).astype(np.float64)
         free = phi.astype(np.float32) < 0.5  # the batches' phi, as every metric reads it
         if free.any():
-            j_tip[free] = tip_jacobians(self._scene(name), q[free])
+            j_tip[free] = tip_jacobians(self.scene(name), q[free])
         return j_tip
 
     def _prior_terms(self, name: str, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, jc: np.ndarray) -> dict:
         """``prior_qdd`` (N, n) and ``minv_jct`` (N, n, 3) of env ``name``'s prior at these samples (float64)."""
-        prior = rigid_body_prior(self._scene(name), error=self.prior["error"], seed=self.prior["seed"])
+        prior = rigid_body_prior(self.scene(name), error=self.prior["error"], seed=self.prior["seed"])
         minv, h = prior.terms(q, qd)
         return {
             "prior_qdd": np.einsum("bij,bj->bi", minv, tau + h),

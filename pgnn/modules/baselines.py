@@ -29,7 +29,6 @@ from torch import Tensor
 
 from pgnn.errors import ConfigError
 from pgnn.modules.scoring import score_test_outputs
-from pgnn.sim import build_scene
 from pgnn.sim.harness import Predict
 from pgnn.sim.prior import rigid_body_prior
 
@@ -146,7 +145,7 @@ def predict_baseline(name: str, datamodule, *, part: str = "test", prior: dict |
     qdd = np.empty((len(env), 7))
     for e in np.unique(env):
         at = env == e
-        scene = build_scene(datamodule.envs[datamodule.env_names[e]])
+        scene = datamodule.scene(datamodule.env_names[e])
         qdd[at] = rigid_body_prior(scene, **(prior or {})).qdd(*(inputs[f][at] for f in _PHYSICAL_INPUTS))
     return torch.from_numpy(qdd)
 
@@ -210,7 +209,7 @@ def baseline_predictor(name: str, datamodule, *, env: str, prior: dict | None = 
     if env not in datamodule.envs:
         raise ConfigError(f"env {env!r} is not one of the data module's: {sorted(datamodule.envs)}")
     if name == "rigid_body":
-        rigid_body = rigid_body_prior(build_scene(datamodule.envs[env]), **(prior or {}))
+        rigid_body = rigid_body_prior(datamodule.scene(env), **(prior or {}))
         return lambda q, qd, tau, u, phi: rigid_body.qdd(q, qd, tau)
     datamodule.setup("fit")
     norm = datamodule.normaliser

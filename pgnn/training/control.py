@@ -17,7 +17,7 @@ from torch import Tensor
 from pgnn.data.datamodule import ContactDataModule
 from pgnn.modules.baselines import physical_inputs
 from pgnn.modules.scoring import pooled_nmse, score_test_outputs
-from pgnn.sim import Predict, Scene, build_scene
+from pgnn.sim import Predict, Scene
 from pgnn.sim.authority import CONTACT_KEYS, STATES_PER_ENV, Authority
 
 PredictIn = Callable[[str, Scene], Predict]  # (env name, its scene) -> the model in that env
@@ -41,7 +41,7 @@ class ControlTruth:
         for e in np.unique(env).tolist():
             name = self.env_names[e]
             at = env == e
-            scene = build_scene(datamodule.envs[name])
+            scene = datamodule.scene(name)
             contact = {k: rows[k][at].cpu().double().numpy() for k in CONTACT_KEYS}
             state = {f: inputs[f][at] for f in ("q", "qd", "tau")}
             self.authorities[e] = Authority(scene, datamodule.envs[name], name, **state, contact=contact, count=count)

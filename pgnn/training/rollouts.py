@@ -31,7 +31,6 @@ from pgnn.modules.lockstep import lockstep_predictor
 from pgnn.modules.predictors import baseline_predict
 from pgnn.results import ROLLOUTS_FORMAT_VERSION
 from pgnn.run_dir import RunDir
-from pgnn.sim import build_scene
 from pgnn.sim.evaluation import references_of
 from pgnn.sim.harness import OPEN_LOOP_HORIZONS, OPEN_LOOP_STRIDE
 from pgnn.sim.lockstep import evaluate_models
@@ -240,7 +239,7 @@ def _evaluate_test_set(env: str, chosen: tuple[int, ...], members: list[_Run]) -
     the scene and MuJoCo's reference trajectories are made once for all parts.
     """
     first = members[0]
-    scene = build_scene(first.datamodule.envs[env])
+    scene = first.datamodule.scene(env)
     inputs = _test_inputs(first, env, chosen)
     references = references_of(scene=scene, **inputs)
     per_part = max(1, LOCKSTEP_ROWS // max(1, len(chosen)))
