@@ -22,14 +22,15 @@ def trajectory_figure(*, t: np.ndarray, qdd_true: np.ndarray, qdd_pred: np.ndarr
     edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     spans = [(t[start], t[stop - 1] + dt) for start, stop in zip(edges[::2], edges[1::2], strict=True)]
+    boxes = [[(x0, 0), (x0, 1), (x1, 1), (x1, 0)] for x0, x1 in spans]  # x in data, y in axes units
+    ends = [(x, 0) for span in spans for x in span]
     for j, ax in enumerate(axes[:, 0]):
         if spans:  # one artist for every contact period (dithered data: hundreds per panel), not one patch each
-            boxes = [[(x0, 0), (x0, 1), (x1, 1), (x1, 0)] for x0, x1 in spans]  # x in data, y in axes units
             shade = PolyCollection(
                 boxes, facecolors="tab:orange", alpha=0.15, linewidths=0, transform=ax.get_xaxis_transform()
             )
             ax.add_collection(shade, autolim=False)
-            ax.update_datalim([(x, 0) for span in spans for x in span], updatey=False)  # as axvspan: x only
+            ax.update_datalim(ends, updatey=False)  # as axvspan: x only
         ax.plot(t, qdd_true[:, j], color="k", lw=1.0, label="true")
         ax.plot(t, qdd_pred[:, j], color="tab:blue", lw=1.0, label="predicted")
         ax.set_ylabel(f"q̈{j + 1}")
