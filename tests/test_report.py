@@ -25,6 +25,7 @@ from helpers.result_files import PAPER_SCHEDULE, write_job, write_multirun, writ
 from helpers.statistics import brute_force_wilcoxon
 
 from pgnn.report import main, report
+from pgnn.reporting.figures import DPI
 from pgnn.reporting.tables import METRICS, Stat, model_sort_key
 from pgnn.results import RESULTS_FILE, ROLLOUTS_FILE
 
@@ -835,5 +836,14 @@ def test_the_closed_loop_map_has_every_model_per_condition_with_mujocos_penetrat
             (8, _loop_medians(key, "excess")),
         ):
             _assert_estimate(row[column], np.mean(values), _three_seed_ci(values))
-    assert "![closed-loop map](closed_loop_map.png)" in section
-    assert (out / "closed_loop_map.png").read_bytes()[:4] == b"\x89PNG"
+    # one heat map per section key: its scenarios are its rows, (1.2 + 0.8 rows) inches tall at the report's dpi
+    for label, figure in (
+        ("smooth", "closed_loop_map_smooth.png"),
+        ("smooth, prior error 0.1", "closed_loop_map_smooth_prior0.1.png"),
+    ):
+        assert f"![closed-loop map, {label}]({figure})" in section
+        png = (out / figure).read_bytes()
+        assert png[:4] == b"\x89PNG"
+        scenarios = {r[1] for r in rows if r[0] == f"`{label}`"}
+        assert int.from_bytes(png[20:24], "big") == round((1.2 + 0.8 * len(scenarios)) * DPI)
+    assert not (out / "closed_loop_map.png").exists()

@@ -113,16 +113,29 @@ class ClosedLoopMap(Section):
         self.entries = closed_loop_map(scope.sweep.runs, scope.cells)
 
     def draw(self, out: pathlib.Path) -> list[str]:
-        if self.entries:
-            closed_loop_heatmap(self.entries, out / FIGURE)
+        for figure, entries in figures_by_key(self.entries).values():
+            closed_loop_heatmap(entries, out / figure)
         return []
 
     def markdown(self) -> list[str]:
-        return closed_loop_markdown(self.entries, FIGURE)
+        return closed_loop_markdown(self.entries)
 
 
-def closed_loop_markdown(entries: list[LoopEntry], figure: str) -> list[str]:
-    """The section's lines: the table of every condition and model, and the heat map (none without entries)."""
+def figures_by_key(entries: list[LoopEntry]) -> dict[SectionKey, tuple[str, list[LoopEntry]]]:
+    """Section key -> its heat map's file name and its entries, in map order: one heat map per key, so each stays
+    readable (a sweep of the second edition has 24 keys; one map of all of them was 16,272 pixels tall). With a
+    single key the file is :data:`FIGURE`; with several each name has the key's suffix, as the tables' figures do."""
+    keys = list(dict.fromkeys(e.key for e in entries))
+    found = {}
+    for key in keys:
+        name = FIGURE if len(keys) == 1 else FIGURE.replace(".png", f"_{key.file_suffix}.png")
+        found[key] = (name, [e for e in entries if e.key == key])
+    return found
+
+
+def closed_loop_markdown(entries: list[LoopEntry]) -> list[str]:
+    """The section's lines: the table of every condition and model, and a heat map per section key (none without
+    entries)."""
     if not entries:
         return []
     lines = [
@@ -150,19 +163,26 @@ def closed_loop_markdown(entries: list[LoopEntry], figure: str) -> list[str]:
         lines.append(
             f"| `{e.key.label}` | {scenario} | {model_label(e.model)} | {seeds} | " + " | ".join(values) + " |"
         )
-    return [*lines, "", f"![closed-loop map]({figure})", ""]
+    lines.append("")
+    figures = figures_by_key(entries)
+    for key, (figure, _) in figures.items():
+        if len(figures) > 1:
+            lines += [f"`{key.label}`:", ""]
+        lines += [f"![closed-loop map{'' if len(figures) == 1 else ', ' + key.label}]({figure})", ""]
+    return lines
 
 
 def closed_loop_heatmap(entries: list[LoopEntry], path: pathlib.Path) -> None:
-    """Conditions (rows) x models (columns), coloured by the diverged fraction; text: tip RMS and penetration."""
-    conditions = list(dict.fromkeys((e.key, e.scenario) for e in entries))
+    """One section key's scenarios (rows) x models (columns), coloured by the diverged fraction; text: tip RMS and
+    penetration."""
+    scenarios = list(dict.fromkeys(e.scenario for e in entries))
     models = sorted({e.model for e in entries}, key=model_sort_key)
-    by_cell = {(e.key, e.scenario, e.model): e for e in entries}
-    grid = np.full((len(conditions), len(models)), np.nan)
-    fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(models), 1.2 + 0.8 * len(conditions)))
-    for i, (key, scenario) in enumerate(conditions):
+    by_cell = {(e.scenario, e.model): e for e in entries}
+    grid = np.full((len(scenarios), len(models)), np.nan)
+    fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(models), 1.2 + 0.8 * len(scenarios)))
+    for i, scenario in enumerate(scenarios):
         for j, model in enumerate(models):
-            entry = by_cell.get((key, scenario, model))
+            entry = by_cell.get((scenario, model))
             if entry is None:
                 continue
             diverged = entry.values["diverged_fraction"].mean
@@ -170,11 +190,11 @@ def closed_loop_heatmap(entries: list[LoopEntry], path: pathlib.Path) -> None:
             ax.text(j, i, _heatmap_text(entry), ha="center", va="center", fontsize=6.5)
     image = ax.imshow(grid, cmap="RdYlGn_r", vmin=0.0, vmax=1.0, aspect="auto", alpha=0.8)
     ax.set_xticks(range(len(models)), [model_label(m) for m in models], rotation=25, ha="right", fontsize=8)
-    labels = [f"{key.label} · {SCENARIO_LABELS.get(s, s)}" for key, s in conditions]
-    ax.set_yticks(range(len(conditions)), labels, fontsize=8)
+    ax.set_yticks(range(len(scenarios)), [SCENARIO_LABELS.get(s, s) for s in scenarios], fontsize=8)
     bar = fig.colorbar(image, ax=ax)
-    bar.set_label("diverged fraction (mean over seeds)", fontsize=8)
-    ax.set_title("Closed loop: median tip RMS; median max penetration (MuJoCo's), mm", fontsize=9)
+    bar.set_label("diverged fraction\n(mean over seeds)", fontsize=8)
+    title = f"{entries[0].key.label}, closed loop: median tip RMS; median max penetration (MuJoCo's), mm"
+    ax.set_title(title, fontsize=9)
     save_figure(fig, path)
 
 
