@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from helpers.configs import TINY_ENV, compose_train, run
+from helpers.configs import TINY_ENV, UNCOMPILED, compose_train, run
 from helpers.files import snapshot
 from helpers.paths import REPO
 from helpers.processes import HANG_GUARD_S, wait_for
@@ -25,7 +25,7 @@ LONGER_ENV = ["scenario.envs.flat_horizontal.n_trajectories=20", "scenario.envs.
 
 def _train_cmd(data_dir, *args: str, multirun: bool = False) -> list[str]:
     flags = ["-m"] if multirun else []  # Hydra wants its flags before the overrides
-    return [sys.executable, "-m", "pgnn.train", *flags, f"paths.data_dir={data_dir}", *args]
+    return [sys.executable, "-m", "pgnn.train", *flags, f"paths.data_dir={data_dir}", UNCOMPILED, *args]
 
 
 def test_run_killed_mid_epoch_resumes_and_ends_like_an_uninterrupted_run(tmp_path, data_dir):

@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers.configs import TINY_ENV, compose_train
+from helpers.configs import TINY_ENV, UNCOMPILED, compose_train
 from helpers.paths import REPO
 from helpers.processes import HANG_GUARD_S
 
@@ -23,6 +23,7 @@ def _multirun(tmp_path, data_dir, *args: str) -> subprocess.CompletedProcess:
             f"paths.data_dir={data_dir}",
             f"paths.output_dir={tmp_path}",
             "trainer.max_epochs=1",
+            UNCOMPILED,
             *TINY_ENV,
         ],
         cwd=REPO,

@@ -12,6 +12,11 @@ from helpers.paths import CONF
 
 # 10 one-second trajectories (100 samples each): 7 train, 2 val, 1 test trajectory
 TINY_ENV = ["scenario.envs.flat_horizontal.n_trajectories=10", "scenario.envs.flat_horizontal.period_s=1"]
+# For runs whose test is about the launchers, the run directories and the processes, not the step: the uncompiled
+# step trains the same way, and a `python -m pgnn.train` process saves its compiling (2-6 s with a warm compile
+# cache, 10-26 s on a new machine). The compiled step is tested in-process (test_member_step.py) and through the
+# command line (test_train.py, test_bench.py, test_process_lifetime.py: inductor's compile workers are processes too).
+UNCOMPILED = "trainer.compile=false"
 
 
 def compose_generate(*overrides: str) -> DictConfig:
