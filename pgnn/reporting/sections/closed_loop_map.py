@@ -24,7 +24,7 @@ from pgnn.reporting.sections.base import Scope, Section, cell_text
 from pgnn.reporting.sections.conditions_map import CONDITION_SCENARIOS
 from pgnn.reporting.tables import SCENARIO_LABELS, Cell, Stat, main_cell, model_label, model_sort_key, rollout_value
 
-FIGURE = "closed_loop_map.png"
+FIGURE = "closed_loop_map"  # a heat map per section key: the file name, with the key's suffix and ".png"
 # Per run: the diverged fraction (rollouts.json's mean), then medians over its test trajectories.
 COLUMNS = {
     "diverged_fraction": "diverged fraction",
@@ -111,29 +111,28 @@ class ClosedLoopMap(Section):
     def __init__(self, scope: Scope) -> None:
         super().__init__(scope)
         self.entries = closed_loop_map(scope.sweep.runs, scope.cells)
+        self.figures = figures_by_key(self.entries, scope)
 
     def draw(self, out: pathlib.Path) -> list[str]:
-        for figure, entries in figures_by_key(self.entries).values():
+        for figure, entries in self.figures.values():
             closed_loop_heatmap(entries, out / figure)
         return []
 
     def markdown(self) -> list[str]:
-        return closed_loop_markdown(self.entries)
+        return closed_loop_markdown(self.entries, self.figures)
 
 
-def figures_by_key(entries: list[LoopEntry]) -> dict[SectionKey, tuple[str, list[LoopEntry]]]:
+def figures_by_key(entries: list[LoopEntry], scope: Scope) -> dict[SectionKey, tuple[str, list[LoopEntry]]]:
     """Section key -> its heat map's file name and its entries, in map order: one heat map per key, so each stays
-    readable (a sweep of the second edition has 24 keys; one map of all of them was 16,272 pixels tall). With a
-    single key the file is :data:`FIGURE`; with several each name has the key's suffix, as the tables' figures do."""
-    keys = list(dict.fromkeys(e.key for e in entries))
-    found = {}
-    for key in keys:
-        name = FIGURE if len(keys) == 1 else FIGURE.replace(".png", f"_{key.file_suffix}.png")
-        found[key] = (name, [e for e in entries if e.key == key])
-    return found
+    readable (a sweep of the second edition has 24 keys; one map of all of them was 16,272 pixels tall), named as
+    the tables' figures are (:attr:`Scope.file_suffix`)."""
+    keys = dict.fromkeys(e.key for e in entries)
+    return {
+        key: (f"{FIGURE}{scope.for_key(key).file_suffix}.png", [e for e in entries if e.key == key]) for key in keys
+    }
 
 
-def closed_loop_markdown(entries: list[LoopEntry]) -> list[str]:
+def closed_loop_markdown(entries: list[LoopEntry], figures: dict[SectionKey, tuple[str, list[LoopEntry]]]) -> list[str]:
     """The section's lines: the table of every condition and model, and a heat map per section key (none without
     entries)."""
     if not entries:
@@ -164,7 +163,6 @@ def closed_loop_markdown(entries: list[LoopEntry]) -> list[str]:
             f"| `{e.key.label}` | {scenario} | {model_label(e.model)} | {seeds} | " + " | ".join(values) + " |"
         )
     lines.append("")
-    figures = figures_by_key(entries)
     for key, (figure, _) in figures.items():
         if len(figures) > 1:
             lines += [f"`{key.label}`:", ""]
